@@ -501,6 +501,56 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
     return FilterResult(states[0], states[1], np.arange(T), *extra)
 
 
+class FilterStepper:
+    """The forward filter of :func:`kalman_forward`, one frame at a time, for a live stream.
+
+    ``step(z (J, 3), mask (J,), flagged (J,) or None)`` returns the filtered positions (J, 3)
+    of that frame. It runs the same predict/update step (:func:`_forward_step`) as the
+    whole-clip recursion, so it equals ``kalman(..., smoother=False)`` on the frames stepped
+    so far (to the whole-clip path's own tolerances: :data:`RTOL`, :data:`SPLICE_RTOL`). The
+    gate's smoothness guard reads the last ``n + 2`` measurements only (:func:`smooth_ok`),
+    which the stepper keeps.
+    """
+
+    def __init__(self, model: str, fps: float, q, r, n_joints: int, gate: Optional[float] = None,
+                 outlier_noise: Optional[float] = None):
+        fps = float(fps)
+        if not np.isfinite(fps) or fps <= 0:
+            raise InputError(f"fps must be positive, got {fps!r}")
+        self.model, self.dt, self.J = model, 1.0 / fps, int(n_joints)
+        self.mod = _Model(model, self.dt, q, np.square(np.asarray(r, dtype=np.float64)), self.J)
+        if outlier_noise is not None and not (np.isfinite(outlier_noise) and outlier_noise >= 0):
+            raise InputError(f"outlier noise must be None or a non-negative number of metres, got {outlier_noise!r}")
+        R_out = None if outlier_noise is None else float(outlier_noise) ** 2
+        self.thr = gate_threshold(gate)
+        L = init_from_lags(model, self.dt) if self.thr is not None else None
+        self._step = _forward_step(self.mod, self.thr, L, R_out, flags=True)
+        self.reset()
+
+    def reset(self) -> None:
+        n, J = self.mod.n, self.J
+        px0, pP0 = prior(self.model)
+        state = [np.broadcast_to(px0, (1, J, 3, n)).copy(), np.broadcast_to(pP0.ravel(), (1, J, n * n)).copy()]
+        if self.thr is not None:
+            state += [np.zeros((1, J), bool), np.zeros((1, J), np.uint8), np.zeros((1, J, 3, n - 1))]
+        self.state = tuple(state)
+        self.z_hist = np.zeros((n + 2, J, 3))  # the latest n + 2 measurements (zero where unobserved)
+        self.m_hist = np.zeros((n + 2, J), bool)
+
+    def step(self, z: np.ndarray, mask: np.ndarray, flagged: Optional[np.ndarray] = None) -> np.ndarray:
+        mask = np.asarray(mask, dtype=bool)
+        z = np.where(mask[:, None], np.asarray(z, dtype=np.float64), 0.0)
+        flagged = np.zeros_like(mask) if flagged is None else np.asarray(flagged, dtype=bool)
+        inputs: tuple = (z[None], mask[None])
+        if self.thr is not None:
+            self.z_hist = np.concatenate([self.z_hist[1:], z[None]])
+            self.m_hist = np.concatenate([self.m_hist[1:], mask[None]])
+            ok = smooth_ok(self.z_hist, self.m_hist, self.model, self.dt, self.mod.q, self.mod.R, self.thr)[-1]
+            inputs += (ok[None],)
+        self.state, _ = self._step(self.state, inputs + (flagged[None],))  # products of inner size n: no BLAS threads
+        return self.state[0][0, ..., 0].copy()
+
+
 def _inv_flat(M: np.ndarray, n: int) -> np.ndarray:
     """Inverse of (..., n*n) row-major matrices, closed form for n <= 3."""
     m = [[M[..., i * n + j] for j in range(n)] for i in range(n)]

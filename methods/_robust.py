@@ -125,9 +125,15 @@ def _bone_reference(b: _Bones, tol, min_agree, causal):
 
 
 def _blame(b: _Bones, tol, min_agree, causal) -> np.ndarray:
+    ref, testable = _bone_reference(b, tol, min_agree, causal)
+    return _attribute(b, ref, testable, tol)
+
+
+def _attribute(b: _Bones, ref: np.ndarray, testable: np.ndarray, tol: float) -> np.ndarray:
+    """(T, J) joints blamed for the ``testable`` bones broken by more than ``tol`` against
+    ``ref``: the greedy attribution of the module docstring."""
     n_frames, n_joints = b.length.shape[0], b.inc.shape[1]
     flags = np.zeros((n_frames, n_joints), dtype=bool)
-    ref, testable = _bone_reference(b, tol, min_agree, causal)
     broken_all = testable & (np.abs(b.length - ref) > tol)
     rows = np.flatnonzero(broken_all.any(axis=1))  # only frames with a broken bone
     broken = broken_all[rows]
@@ -390,7 +396,75 @@ def detect_outliers(
     return refined
 
 
+class CausalDetector:
+    """:func:`detect_outliers` with ``causal=True``, one frame at a time.
+
+    ``step(x (J, 3), mask (J,))`` returns the refined mask of that frame, equal to row t of
+    ``detect_outliers(X, M, skeleton, fps, causal=True)`` on the frames stepped so far (its
+    decisions read frames <= t only). The causal tests need a bounded state: each joint's two
+    latest observed samples (the forward extrapolation) and each bone's running counts of
+    observed and canonical-length frames (the bone test's reference); nothing is re-run over
+    past frames. Keyword parameters as :func:`detect_outliers`.
+    """
+
+    def __init__(self, skeleton, fps: float, *, bones: bool = True, temporal: bool = True,
+                 bone_tol: float = 0.04, jump_tol: float = 0.04, confirm_tol: float = 0.002,
+                 min_agree: float = 0.2, max_gap_scale: float = 2.0):
+        check_fps(fps)
+        self.skeleton = skeleton
+        self.bones, self.temporal = bones and len(skeleton.bones) > 0, temporal
+        self.bone_tol, self.jump_tol, self.confirm_tol = bone_tol, jump_tol, confirm_tol
+        self.min_agree, self.max_gap_scale = min_agree, max_gap_scale
+        self.reset()
+
+    def reset(self) -> None:
+        J = self.skeleton.n_joints
+        self.t = 0
+        self.last = np.full((2, J), -1, dtype=np.int64)  # frame of the latest and the one before
+        self.last_x = np.zeros((2, J, 3))
+        n_bones = len(self.skeleton.bones)
+        self.n_close = np.zeros(n_bones, dtype=np.int64)
+        self.n_seen = np.zeros(n_bones, dtype=np.int64)
+
+    def step(self, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        x = np.where(np.asarray(mask, bool)[:, None], np.asarray(x, dtype=np.float64), 0.0)
+        mask = np.asarray(mask, dtype=bool)
+        root, t = int(self.skeleton.root), self.t
+        testable = mask.copy()
+        if t == 0:
+            testable[root] = False
+        time_flags = np.zeros_like(mask)
+        weak = np.ones_like(mask)
+        b = _Bones(x[None], mask[None], self.skeleton) if self.bones else None
+        if self.temporal:
+            p1, p2 = self.last
+            ok = p2 >= 0
+            w = (t - p1) / np.where(p2 != p1, p2 - p1, 1)
+            resid = x - (self.last_x[0] + (self.last_x[1] - self.last_x[0]) * w[:, None])
+            scale = np.clip((t - p1) * (t - p2) / 2.0, 1.0, self.max_gap_scale)
+            dist = np.sqrt(np.einsum("jc,jc->j", resid, resid)) / scale
+            time_flags = testable & ok & (dist > self.jump_tol)
+            weak = testable & ok & (dist > self.jump_tol / 2)
+            if self.bones:
+                time_flags &= ~_confirmed(b, mask[None], self.confirm_tol)[0]
+        bone_flags = np.zeros_like(mask)
+        if self.bones:
+            close = b.seen & (np.abs(b.length - b.canonical) <= self.bone_tol / 2)
+            self.n_close += close[0]
+            self.n_seen += b.seen[0]
+            usable = self.n_close >= self.min_agree * np.maximum(self.n_seen, 1)
+            bone_flags = _attribute(b, b.canonical, (usable & b.seen[0])[None], self.bone_tol)[0] & weak & mask
+        base = testable  # observed samples are the neighbours (the root's frame-0 zero is not)
+        self.last[1] = np.where(base, self.last[0], self.last[1])
+        self.last_x[1] = np.where(base[:, None], self.last_x[0], self.last_x[1])
+        self.last[0] = np.where(base, t, self.last[0])
+        self.last_x[0] = np.where(base[:, None], x, self.last_x[0])
+        self.t += 1
+        return mask & ~time_flags & ~bone_flags
+
+
 __all__ = [
+    "CausalDetector",
     "detect_outliers",
     "bone_outliers",
     "bone_confirmed",
