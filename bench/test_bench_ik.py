@@ -37,7 +37,7 @@ def _report(benchmark):
 @pytest.mark.parametrize("cutoff", [5.0, None], ids=["ik", "ik-per-frame"])
 def test_ik_denoise(benchmark, sample, cutoff):
     s, skeleton = sample
-    method = IK(cutoff_hz=cutoff, tune=False)
+    method = IK(cutoff_hz=cutoff)
     out = benchmark.pedantic(method.denoise, args=(s.noisy, s.mask, skeleton, FPS), rounds=3, iterations=1)
     assert out.shape == s.noisy.shape and np.all(np.isfinite(out))
     _report(benchmark)

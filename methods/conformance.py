@@ -9,20 +9,25 @@ own method with::
     def test_my_method(method, check):
         check(method)
 
-A method class may define ``conformance_params()`` (a classmethod returning parameter
-overrides) so that the check runs a small, fast configuration of it (a tiny network, say).
+With no list, ``parametrize_with_checks()`` runs over every registered method. A method class
+may override ``conformance_params()`` (a classmethod returning parameter overrides) so that the
+checks run a small, fast configuration of it (a tiny network, say). Methods are fitted and
+tuned as the leaderboard does it (:func:`mocapbench.tuning.tune`, on a small budget). A check
+that does not apply (causality for an offline method) is reported as skipped with its reason.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Dict, Iterable, List, Sequence, Tuple
+import functools
+from typing import Callable, Iterable, List, Optional, Tuple
 
 import numpy as np
 
 from mocapbench.datasets.representation import to_representation
 from mocapbench.datasets.skeleton import Clip, Skeleton
+from mocapbench.tuning import Budget, tunable, tune
 
-from .base import METHODS, Method, create_method
+from .base import METHODS, Method, create_method, list_methods
 
 FPS = 30.0
 
@@ -83,16 +88,24 @@ def _make(method: Method | str | Callable[[], Method]) -> Method:
     if isinstance(method, str):
         factory = METHODS.get(method) if "+" not in method else None
         cls = getattr(factory, "func", factory)
-        extra = cls.conformance_params() if hasattr(cls, "conformance_params") else {}
-        return create_method(method, **extra)
+        return create_method(method, **(cls.conformance_params() if factory is not None else {}))
     return method()
 
 
+#: a small search, so every tuned parameter is exercised quickly
+TOY_BUDGET = Budget(rounds=1, candidates=6, max_frames=120)
+
+
 def _fitted(method) -> Method:
+    """Fitted and tuned as the leaderboard does it, on toy clips."""
     m = _make(method)
     train = [toy_clip(s, name=f"train{s}") for s in range(3)]
     val = [toy_clip(10 + s, name=f"val{s}") for s in range(1)]
-    return m.fit(train, val, noise="paper", seed=0)
+    return tune(m, train, val, noise="paper", seed=0, budget=TOY_BUDGET)
+
+
+class NotApplicable(Exception):
+    """Raised by a check that does not apply to a method; reported as skipped, with the reason."""
 
 
 def _run(m: Method, noisy, mask) -> np.ndarray:
@@ -104,6 +117,22 @@ def check_fit_returns_self(method):
     m = _make(method)
     train = [toy_clip(s, name=f"train{s}") for s in range(3)]
     assert m.fit(train, [toy_clip(10)], noise="paper", seed=0) is m, "fit must return self"
+
+
+def check_search_space(method):
+    """The declared search space and defaults name real parameters, with usable values."""
+    m = _make(method)
+    stages = getattr(m, "stages", [m])
+    for stage in stages:
+        params = stage.get_params()
+        cls = type(stage)
+        bad = sorted(set(cls.search_space) - set(params))
+        assert not bad, f"search_space names {bad}, which are not parameters of {cls.__name__}"
+        bad = sorted(set(cls.param_defaults) - set(params))
+        assert not bad, f"param_defaults names {bad}, which are not parameters of {cls.__name__}"
+        empty = sorted(k for k, v in cls.search_space.items() if not list(v))
+        assert not empty, f"search_space of {cls.__name__} has no candidates for {empty}"
+        tunable(stage)  # raises ParameterError on an inconsistency
 
 
 def check_params_roundtrip(method):
@@ -152,7 +181,7 @@ def check_causal(method):
     """For a method that says it is causal: changing future frames never changes the past."""
     m = _fitted(method)
     if not m.causal:
-        return
+        raise NotApplicable("offline method: no causality promise to check")
     _, noisy, mask = toy_sample(4)
     a = _run(m, noisy, mask)
     cut = noisy.shape[0] // 2
@@ -165,6 +194,7 @@ def check_causal(method):
 
 
 CHECKS: List[Callable] = [
+    check_search_space,
     check_fit_returns_self,
     check_params_roundtrip,
     check_shape_and_finite,
@@ -175,23 +205,43 @@ CHECKS: List[Callable] = [
 ]
 
 
-def check_method(method) -> None:
-    """Run every check; raises AssertionError naming the first that fails."""
+def check_method(method) -> List[str]:
+    """Run every check; raises AssertionError naming the first that fails. Returns the names
+    of the checks that did not apply."""
+    skipped = []
     for check in CHECKS:
         try:
             check(method)
+        except NotApplicable:
+            skipped.append(check.__name__)
         except AssertionError as exc:
             raise AssertionError(f"{check.__name__}: {exc}") from exc
+    return skipped
 
 
-def parametrize_with_checks(methods: Iterable[str | Method]):
-    """A ``pytest.mark.parametrize`` over (method, check) pairs."""
+def _as_pytest(check: Callable) -> Callable:
+    """``check`` with "does not apply" reported as a pytest skip with its reason."""
     import pytest
 
-    methods = list(methods)
+    @functools.wraps(check)
+    def run(method):
+        try:
+            check(method)
+        except NotApplicable as exc:
+            pytest.skip(f"{check.__name__}: {exc}")
+
+    return run
+
+
+def parametrize_with_checks(methods: Optional[Iterable[str | Method]] = None):
+    """A ``pytest.mark.parametrize`` over (method, check) pairs; by default over every method
+    in the registry (built-ins and plugins), so a new method gets every check unlisted."""
+    import pytest
+
+    methods = list_methods() if methods is None else list(methods)
     cases, ids = [], []
     for m in methods:
         for check in CHECKS:
-            cases.append((m, check))
+            cases.append((m, _as_pytest(check)))
             ids.append(f"{m if isinstance(m, str) else type(m).__name__}-{check.__name__}")
     return pytest.mark.parametrize("method, check", cases, ids=ids)

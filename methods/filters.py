@@ -57,8 +57,9 @@ Edges
 
 from __future__ import annotations
 
+import copy
 import math
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 from scipy import ndimage, signal
@@ -73,9 +74,9 @@ from .base import Method, register_method
 MAX_WN = 0.98
 #: Edge padding of the Butterworth filters, in periods of the design cutoff.
 PAD_PERIODS = 3.0
-#: The cutoffs (Hz) the Butterworth filters try on validation data when ``cutoff=None``.
+#: The cutoffs (Hz) the tuner tries for the Butterworth filters when ``cutoff=None``.
 CUTOFF_GRID = (2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0)
-#: The field's default for human motion, used before any fit.
+#: The field's default for human motion, used when nothing tunes the cutoff.
 DEFAULT_CUTOFF = 6.0
 #: Gap fill of the offline filters: the weighted smoother's cutoff (Hz) and the weight of a
 #: rejected sample (trusted = 1); chosen on training clips under the thesis's noise.
@@ -165,17 +166,6 @@ def _blind_to_rest(filled, observed, skeleton):
     if blind.any():
         filled[:, blind] = rest_pose(skeleton)[blind]
     return filled
-
-
-def _corrupted(clips, noise, seed):
-    from mocapbench.noise import corrupt
-
-    return [(clip, corrupt(clip, noise, seed)) for clip in clips]
-
-
-def _sse(a: np.ndarray, b: np.ndarray) -> float:
-    d = a - b
-    return float(np.einsum("tjc,tjc->", d, d))
 
 
 # -- Butterworth design --------------------------------------------------------------------
@@ -301,12 +291,9 @@ class Butterworth(_OfflineFilter):
     filter, forward and backward.
 
     ``cutoff`` (Hz): a number; ``"winter"`` for Winter's residual analysis on each clip, per
-    joint (:func:`winter_cutoff`); or ``None`` (default): ``fit`` tries ``search`` on the
-    validation clips corrupted with the noise the method will face
-    (``mocapbench.noise.corrupt(clip, noise, seed)``) and keeps the one of least mean squared
-    error against the clean clips as ``cutoff_`` (scores in ``validation_scores_``); before any
-    fit, or without validation clips, 6 Hz, the field's default for human motion. Test clips
-    are never seen. Cutoffs are normalised by the clip's own ``fps`` and clamped below Nyquist.
+    joint (:func:`winter_cutoff`); or ``None`` (default): chosen by the tuner
+    (:mod:`mocapbench.tuning`) from :data:`CUTOFF_GRID`, else 6 Hz, the field's default for
+    human motion. Cutoffs are normalised by the clip's own ``fps`` and clamped below Nyquist.
 
     ``dual_pass_correction`` (default on) designs the filter at the cutoff whose squared
     response (forward and backward) is -3 dB at the requested cutoff; see
@@ -316,7 +303,7 @@ class Butterworth(_OfflineFilter):
     """
 
     def __init__(self, cutoff=None, order=4, dual_pass_correction=True, reject_outliers=True,
-                 fill="smooth", fill_cutoff=FILL_CUTOFF, outlier_weight=OUTLIER_WEIGHT, search=CUTOFF_GRID):
+                 fill="smooth", fill_cutoff=FILL_CUTOFF, outlier_weight=OUTLIER_WEIGHT):
         self.cutoff = cutoff
         self.order = order
         self.dual_pass_correction = dual_pass_correction
@@ -324,7 +311,9 @@ class Butterworth(_OfflineFilter):
         self.fill = fill
         self.fill_cutoff = fill_cutoff
         self.outlier_weight = outlier_weight
-        self.search = search
+
+    search_space = {"cutoff": CUTOFF_GRID}
+    param_defaults = {"cutoff": DEFAULT_CUTOFF}
 
     def _check_params(self):
         if isinstance(self.order, bool) or int(self.order) != self.order or self.order < 1:
@@ -334,19 +323,9 @@ class Butterworth(_OfflineFilter):
             if isinstance(c, str) or not (isinstance(c, (int, float)) and np.isfinite(c) and c > 0):
                 raise InputError(f"butterworth: cutoff must be a positive number of Hz, 'winter' or None, got {c!r}")
 
-    def _with_cutoff(self, cutoff: float) -> "Butterworth":
-        trial = Butterworth(**self.get_params())
-        trial.cutoff = cutoff
-        return trial
-
-    def _cutoff(self):
-        if self.cutoff is None:
-            return getattr(self, "cutoff_", DEFAULT_CUTOFF)
-        return self.cutoff
-
     def _smooth(self, filled, fps):
         self._check_params()
-        cutoff, order, dual = self._cutoff(), int(self.order), bool(self.dual_pass_correction)
+        cutoff, order, dual = self.resolved("cutoff"), int(self.order), bool(self.dual_pass_correction)
         if cutoff == "winter":
             cutoffs = winter_cutoff(filled, fps, order, dual)
             out = np.empty_like(filled)
@@ -356,13 +335,15 @@ class Butterworth(_OfflineFilter):
             return out
         return filtfilt_butterworth(filled, fps, float(cutoff), order, dual)
 
-    def fit(self, train, validation=(), *, noise="paper", seed=0):
-        def prepare(sample, clip):
-            # Outlier rejection and gap filling do not depend on the cutoff: once per clip.
-            filled, fps = self._filled(sample.noisy, sample.mask, clip.skeleton, clip.fps)
-            return lambda f: _finish(self._with_cutoff(f)._smooth_clip(filled, fps, clip.skeleton.root), clip.skeleton)
+    def candidate_estimator(self, noisy, mask, skeleton, fps):
+        # Outlier rejection and gap filling do not depend on the cutoff: once per clip.
+        filled, fps = self._filled(noisy, mask, skeleton, fps)
 
-        return _fit_cutoff(self, "butterworth", validation, noise, seed, prepare)
+        def estimate(params):
+            trial = copy.copy(self).set_params(**params)
+            return _finish(trial._smooth_clip(filled, fps, skeleton.root), skeleton)
+
+        return estimate
 
 
 @register_method("savgol")
@@ -469,6 +450,67 @@ class _CausalFilter(Method):
         first = np.where(use.any(axis=0), np.argmax(use, axis=0), x.shape[0])
         return filled, first, fps
 
+    def stream(self, skeleton, fps):
+        """A stepper (``step(frame (J, 3), mask (J,)) -> (J, 3)``, ``reset()``) equal to
+        ``denoise`` frame by frame (:class:`_CausalStream`)."""
+        self._check_params()
+        _check_choice("fill", self.fill, CAUSAL_FILLS)
+        _check_fill_params(self)
+        rate = float(_check_inputs(np.zeros((1, skeleton.n_joints, 3)), np.ones((1, skeleton.n_joints), bool),
+                                   skeleton, fps)[2])
+        return _CausalStream(self, skeleton, rate, self._recursion(rate))
+
+
+class _CausalStream:
+    """A causal filter one frame at a time: the causal detector stepped
+    (:class:`~mocapbench.methods._robust.CausalDetector`), the causal fill's recursion
+    (:func:`~mocapbench.methods._gapfill.fill_track`; ``fill="hold"`` is its ``alpha = 0``)
+    and the filter's own recursion (``recursion.step(filled, used_before, use)``), so ``step``
+    equals row t of the method's ``denoise`` on the frames stepped so far."""
+
+    def __init__(self, method, skeleton, fps: float, recursion):
+        from ._robust import CausalDetector
+
+        self.skeleton, self.J, self.root = skeleton, skeleton.n_joints, int(skeleton.root)
+        self.detector = CausalDetector(skeleton, fps) if method.reject_outliers else None
+        cutoff = float(method.fill_cutoff) if method.fill == "track" else 0.0
+        self.alpha = 1.0 / (1.0 + fps / (2.0 * np.pi * cutoff)) if cutoff > 0 else 0.0
+        self.rest = rest_pose(skeleton)
+        self.recursion = recursion
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = 0
+        self.est = self.rest.copy()
+        self.used = np.zeros(self.J, dtype=bool)  # a usable observation seen before this frame
+        self.recursion.reset()
+        if self.detector is not None:
+            self.detector.reset()
+
+    def step(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        x = np.asarray(frame, dtype=np.float64)
+        mask = np.asarray(mask, dtype=bool)
+        if x.shape != (self.J, 3) or mask.shape != (self.J,):
+            raise InputError(f"a frame must be ({self.J}, 3) with a ({self.J},) mask, got {x.shape} and {mask.shape}")
+        if not np.all(np.isfinite(x[mask])):
+            raise InputError("observed entries contain NaN or inf")
+        x = np.where(mask[:, None], x, 0.0)
+        use = self.detector.step(x, mask) if self.detector is not None else mask.copy()
+        observed = mask.copy()
+        if self.t == 0:
+            use[self.root] = observed[self.root] = False
+        trusted = use & observed
+        move = observed & ~trusted & (self.used | trusted)
+        a = np.where(trusted, 0.0, np.where(move, 1.0 - self.alpha, 1.0))[:, None]
+        b = np.where(trusted[:, None], x, np.where(move[:, None], self.alpha * x, 0.0))
+        self.est = a * self.est + b
+        out = self.recursion.step(self.est, self.used, use)
+        self.used |= use
+        if self.t == 0:
+            out[self.root] = 0.0
+        self.t += 1
+        return out
+
 
 @register_method("butterworth-causal")
 class ButterworthCausal(_CausalFilter):
@@ -477,19 +519,20 @@ class ButterworthCausal(_CausalFilter):
     Each joint's filter starts at its first usable observation with the state of a steady
     input at that value (``sosfilt_zi`` times it), so the clip's start is not a transient from
     zero; before it the output is the rest pose. ``cutoff`` (Hz, single pass: -3 dB there) or
-    ``None``: chosen in ``fit`` from ``search`` on validation clips as for ``butterworth``, kept
-    as ``cutoff_``. Outliers (causal detector), gap fill (``fill``, ``fill_cutoff``) and root
+    ``None``: chosen by the tuner as for ``butterworth``. Outliers (causal detector), gap fill (``fill``, ``fill_cutoff``) and root
     row as in the module docstring.
     """
 
     def __init__(self, cutoff=None, order=4, reject_outliers=True, fill="track",
-                 fill_cutoff=TRACK_CUTOFF, search=CUTOFF_GRID):
+                 fill_cutoff=TRACK_CUTOFF):
         self.cutoff = cutoff
         self.order = order
         self.reject_outliers = reject_outliers
         self.fill = fill
         self.fill_cutoff = fill_cutoff
-        self.search = search
+
+    search_space = {"cutoff": CUTOFF_GRID}
+    param_defaults = {"cutoff": DEFAULT_CUTOFF}
 
     def _check_params(self):
         if isinstance(self.order, bool) or int(self.order) != self.order or self.order < 1:
@@ -514,45 +557,15 @@ class ButterworthCausal(_CausalFilter):
     def denoise(self, noisy, mask, skeleton, fps):
         self._check_params()
         filled, first, fps = self._prepared(noisy, mask, skeleton, fps)
-        cutoff = self.cutoff if self.cutoff is not None else getattr(self, "cutoff_", DEFAULT_CUTOFF)
-        return _finish(self._run(filled, first, fps, float(cutoff)), skeleton)
+        return _finish(self._run(filled, first, fps, float(self.resolved("cutoff"))), skeleton)
 
-    def fit(self, train, validation=(), *, noise="paper", seed=0):
-        def prepare(sample, clip):
-            filled, first, fps = self._prepared(sample.noisy, sample.mask, clip.skeleton, clip.fps)
-            return lambda f: _finish(self._run(filled, first, fps, f), clip.skeleton)
+    def _recursion(self, fps):
+        return _SosStep(butterworth_sos(float(self.resolved("cutoff")), fps, int(self.order), dual_pass=False))
 
-        return _fit_cutoff(self, "butterworth-causal", validation, noise, seed, prepare)
-
-
-def _fit_cutoff(method, name: str, validation, noise, seed, prepare):
-    """Choose ``method.cutoff_`` from ``method.search`` by validation mse (both Butterworths).
-
-    ``prepare(sample, clip)`` does the cutoff-independent work once per clip and returns a
-    function of the cutoff giving the estimate. Without validation clips, or with a cutoff
-    fixed by the user, nothing is searched.
-    """
-    method._check_params()
-    method.validation_scores_ = {}
-    if method.cutoff is not None:
-        return method
-    method.cutoff_ = DEFAULT_CUTOFF
-    validation = list(validation)
-    if not validation:
-        return method
-    grid = [float(f) for f in method.search]
-    if not grid:
-        raise InputError(f"{name}: search needs at least one cutoff")
-    sse = np.zeros(len(grid))
-    frames = 0
-    for clip, sample in _corrupted(validation, noise, seed):
-        estimate = prepare(sample, clip)
-        for i, f in enumerate(grid):
-            sse[i] += _sse(estimate(f), sample.clean)
-        frames += sample.clean.shape[0]
-    method.validation_scores_ = {f: float(v / frames) for f, v in zip(grid, sse)}
-    method.cutoff_ = grid[int(np.argmin(sse))]
-    return method
+    def candidate_estimator(self, noisy, mask, skeleton, fps):
+        self._check_params()
+        filled, first, fps = self._prepared(noisy, mask, skeleton, fps)  # the cutoff changes none of it
+        return lambda params: _finish(self._run(filled, first, fps, float(params["cutoff"])), skeleton)
 
 
 def _smoothing_factor(fc, fps):
@@ -608,29 +621,24 @@ class OneEuro(_CausalFilter):
     at ``d_cutoff`` Hz), so slow motion is smoothed hard and fast motion lags little. Causal;
     every coordinate filtered on its own, as in the paper (:func:`one_euro`).
 
-    ``min_cutoff`` and ``beta`` left ``None`` are chosen in ``fit`` on the validation clips
-    corrupted with the method's noise, over ``search_min_cutoff`` x ``search_beta``, as
-    ``min_cutoff_`` and ``beta_`` (scores in ``validation_scores_``); before any fit 1 Hz and
-    ``beta = 1`` per m/s. Each joint's filter starts at its first usable observation (the
+    ``min_cutoff`` and ``beta`` left ``None`` are chosen by the tuner (:mod:`mocapbench.tuning`)
+    from ``search_space``; untuned, 1 Hz and ``beta = 1`` per m/s. Each joint's filter starts at its first usable observation (the
     paper's initial state); before it the output is the rest pose. Outliers (causal detector),
     gap fill (``fill``, ``fill_cutoff``; a held value is, to the filter, a joint standing still)
     and root row as in the module docstring.
     """
 
-    DEFAULT_MIN_CUTOFF = 1.0
-    DEFAULT_BETA = 1.0
+    search_space = {"min_cutoff": (0.5, 1.0, 2.0, 4.0, 8.0), "beta": (0.0, 0.3, 1.0, 3.0, 10.0, 30.0)}
+    param_defaults = {"min_cutoff": 1.0, "beta": 1.0}
 
     def __init__(self, min_cutoff=None, beta=None, d_cutoff=1.0, reject_outliers=True, fill="track",
-                 fill_cutoff=TRACK_CUTOFF, search_min_cutoff=(0.5, 1.0, 2.0, 4.0, 8.0),
-                 search_beta=(0.0, 0.3, 1.0, 3.0, 10.0, 30.0)):
+                 fill_cutoff=TRACK_CUTOFF):
         self.min_cutoff = min_cutoff
         self.beta = beta
         self.d_cutoff = d_cutoff
         self.reject_outliers = reject_outliers
         self.fill = fill
         self.fill_cutoff = fill_cutoff
-        self.search_min_cutoff = search_min_cutoff
-        self.search_beta = search_beta
 
     def _check_params(self):
         for name in ("min_cutoff", "d_cutoff"):
@@ -641,12 +649,13 @@ class OneEuro(_CausalFilter):
             raise InputError(f"one-euro: beta must be a non-negative number, got {self.beta!r}")
 
     def _params(self):
-        mc = self.min_cutoff if self.min_cutoff is not None else getattr(self, "min_cutoff_", self.DEFAULT_MIN_CUTOFF)
-        beta = self.beta if self.beta is not None else getattr(self, "beta_", self.DEFAULT_BETA)
-        return float(mc), float(beta)
+        return float(self.resolved("min_cutoff")), float(self.resolved("beta"))
 
     def _run(self, filled, first, fps, min_cutoff, beta):
         return one_euro(filled, fps, min_cutoff, beta, float(self.d_cutoff), first=first)
+
+    def _recursion(self, fps):
+        return _OneEuroStep(fps, *self._params(), float(self.d_cutoff))
 
     def denoise(self, noisy, mask, skeleton, fps):
         self._check_params()
@@ -654,31 +663,57 @@ class OneEuro(_CausalFilter):
         out = self._run(filled, first, fps, *self._params())
         return _finish(out, skeleton)
 
-    def fit(self, train, validation=(), *, noise="paper", seed=0):
+    def candidate_estimator(self, noisy, mask, skeleton, fps):
         self._check_params()
-        self.validation_scores_: Dict[Tuple[float, float], float] = {}
-        if self.min_cutoff is not None and self.beta is not None:
-            return self
-        self.min_cutoff_ = float(self.min_cutoff if self.min_cutoff is not None else self.DEFAULT_MIN_CUTOFF)
-        self.beta_ = float(self.beta if self.beta is not None else self.DEFAULT_BETA)
-        validation = list(validation)
-        if not validation:
-            return self
-        mcs = [self.min_cutoff] if self.min_cutoff is not None else [float(v) for v in self.search_min_cutoff]
-        betas = [self.beta] if self.beta is not None else [float(v) for v in self.search_beta]
-        grid = [(float(m), float(b)) for m in mcs for b in betas]
-        if not grid:
-            raise InputError("one-euro: the search grid is empty")
-        sse = np.zeros(len(grid))
-        frames = 0
-        for clip, sample in _corrupted(validation, noise, seed):
-            filled, first, fps = self._prepared(sample.noisy, sample.mask, clip.skeleton, clip.fps)
-            for i, (m, b) in enumerate(grid):
-                sse[i] += _sse(_finish(self._run(filled, first, fps, m, b), clip.skeleton), sample.clean)
-            frames += filled.shape[0]
-        self.validation_scores_ = {g: float(s / frames) for g, s in zip(grid, sse)}
-        self.min_cutoff_, self.beta_ = grid[int(np.argmin(sse))]
-        return self
+        filled, first, fps = self._prepared(noisy, mask, skeleton, fps)  # no searched value changes it
+        return lambda p: _finish(self._run(filled, first, fps, float(p["min_cutoff"]), float(p["beta"])), skeleton)
+
+
+class _SosStep:
+    """``ButterworthCausal._run`` one frame at a time: a joint's sections start at its first
+    usable frame from the steady state of that value; before it the filled value passes."""
+
+    def __init__(self, sos: np.ndarray):
+        self.sos, self.zi = sos, signal.sosfilt_zi(sos)
+        self.state = None
+
+    def reset(self) -> None:
+        self.state = None
+
+    def step(self, filled, used_before, use):
+        if self.state is None:
+            self.state = np.zeros(self.zi.shape + filled.shape)
+        start = use & ~used_before
+        if start.any():
+            self.state[:, :, start] = self.zi[:, :, None, None] * filled[start][None, None]
+        y, self.state = signal.sosfilt(self.sos, filled[None], axis=0, zi=self.state)
+        return np.where((used_before | use)[:, None], y[0], filled)
+
+
+class _OneEuroStep:
+    """:func:`one_euro` one frame at a time: a coordinate whose joint had no usable frame
+    before this one takes the sample as its state (``xh = x``, ``dxh = 0``)."""
+
+    def __init__(self, fps: float, min_cutoff: float, beta: float, d_cutoff: float):
+        self.fps, self.min_cutoff, self.beta = fps, min_cutoff, beta
+        self.a_d = _smoothing_factor(d_cutoff, fps)
+        self.tau_rate = fps / (2.0 * np.pi)
+        self.reset()
+
+    def reset(self) -> None:
+        self.xh = self.dxh = None
+
+    def step(self, filled, used_before, use):
+        if self.xh is None:
+            self.xh, self.dxh = filled.copy(), np.zeros_like(filled)
+            return filled.copy()
+        self.dxh += self.a_d * ((filled - self.xh) * self.fps - self.dxh)
+        fc = self.min_cutoff + self.beta * np.abs(self.dxh)
+        self.xh += fc / (fc + self.tau_rate) * (filled - self.xh)
+        fresh = ~used_before
+        self.xh[fresh] = filled[fresh]
+        self.dxh[fresh] = 0.0
+        return self.xh.copy()
 
 
 __all__ = [

@@ -35,7 +35,7 @@ The estimate, all frames at once (``solve_ik``; ``y`` the observations, ``m`` th
 
 Fixed numbers (documented rule, not tuned per clip): the temporal scale factor 4 (a normal
 distribution's 2.7 sigma), the damping floor of the Gauss-Newton steps
-(:data:`mocapbench.methods._ik_solver.MIN_DAMPING`). ``fit`` tunes ``scale`` and
+(:data:`mocapbench.methods._ik_solver.MIN_DAMPING`). The tuner chooses ``scale`` and
 ``cutoff_hz`` on validation clips (see :class:`IK`).
 
 The root's row of the benchmark representation (its displacement from the previous frame)
@@ -48,7 +48,7 @@ to 0.0186 m^2, since that noise puts 0.1 m bursts on the row too.
 from __future__ import annotations
 
 import warnings
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Dict, Optional
 
 import numpy as np
 from scipy.linalg import solveh_banded
@@ -265,8 +265,9 @@ class IK(Method):
     ``iterations`` (reweighting rounds), ``polish`` (final Gauss-Newton steps),
     ``twist_weight`` (pull towards ``init_rotations``, used by ``solve_ik`` callers), ``pre``
     (temporal reweighting rounds), ``root`` (``fill`` or ``track``, the root's displacement
-    row); ``tune``: let ``fit`` choose ``scale`` and ``cutoff_hz``.
-    Fitted values: ``scale_``, ``cutoff_hz_``.
+    row). ``scale`` and ``cutoff_hz`` left at ``None`` are chosen by the tuner
+    (:mod:`mocapbench.tuning`) from ``search_space``; untuned, ``param_defaults``.
+    ``cutoff_hz=0`` turns the temporal track off (per-frame IK only).
 
     Defaults (scale 0.02 m, cutoff 5 Hz, prior 4, 2 + 5 iterations) were chosen on 25
     Bandai-Namco clips of the train split under the ``paper`` noise (mse 0.025 there, against
@@ -276,14 +277,12 @@ class IK(Method):
 
     causal = False  # the temporal track and the linear fill look at future frames
 
-    #: the grid ``fit`` searches (``scale`` metres x ``cutoff_hz``)
-    GRID_SCALE = (0.015, 0.02, 0.03)
-    GRID_CUTOFF = (4.0, 5.0, 6.5)
-    FIT_MAX_FRAMES = 3000
+    search_space = {"scale": (0.015, 0.02, 0.03), "cutoff_hz": (4.0, 5.0, 6.5)}
+    param_defaults = {"scale": 0.02, "cutoff_hz": 5.0}
 
-    def __init__(self, loss: str = "cauchy", scale: float = 0.02, cutoff_hz: Optional[float] = 5.0,
+    def __init__(self, loss: str = "cauchy", scale: Optional[float] = None, cutoff_hz: Optional[float] = None,
                  prior_weight: float = 4.0, iterations: int = 2, polish: int = 5,
-                 twist_weight: float = 1e-4, pre: int = 2, root: str = "track", tune: bool = True):
+                 twist_weight: float = 1e-4, pre: int = 2, root: str = "track"):
         self.loss = loss
         self.scale = scale
         self.cutoff_hz = cutoff_hz
@@ -293,54 +292,13 @@ class IK(Method):
         self.twist_weight = twist_weight
         self.pre = pre
         self.root = root
-        self.tune = tune
-
-    @classmethod
-    def conformance_params(cls) -> Dict[str, Any]:
-        return {"tune": False}
 
     def _options(self, fps: float) -> Dict[str, Any]:
-        return dict(loss=self.loss, scale=getattr(self, "scale_", self.scale),
-                    cutoff_hz=getattr(self, "cutoff_hz_", self.cutoff_hz), fps=fps,
+        return dict(loss=self.loss, scale=float(self.resolved("scale")),
+                    cutoff_hz=float(self.resolved("cutoff_hz")), fps=fps,
                     prior_weight=self.prior_weight, iterations=self.iterations,
                     polish=self.polish, twist_weight=self.twist_weight, pre=self.pre,
                     root=self.root)
-
-    def fit(self, train: Sequence, validation: Sequence = (), *, noise: Any = "paper", seed: int = 0) -> "IK":
-        """Choose ``scale_`` and ``cutoff_hz_``: the grid point of lowest mse on the
-        validation clips (at most ``FIT_MAX_FRAMES`` frames, clips in the given order)
-        corrupted with ``noise``; with no validation clips, or ``tune=False``, or an unknown
-        noise model, the constructor's values."""
-        self.scale_, self.cutoff_hz_ = self.scale, self.cutoff_hz
-        if not self.tune or not validation:
-            return self
-        from mocapbench.noise import corrupt
-        from mocapbench.registry import RegistryError
-
-        samples, frames = [], 0
-        for clip in validation:
-            if frames >= self.FIT_MAX_FRAMES:
-                break
-            try:
-                sample = corrupt(clip, noise, seed)
-            except RegistryError as exc:
-                warnings.warn(f"ik.fit: noise {noise!r} unavailable ({exc}); keeping the defaults")
-                return self
-            samples.append((sample, clip.skeleton, clip.fps))
-            frames += clip.n_frames
-        best = None
-        for scale in self.GRID_SCALE:
-            for cutoff in self.GRID_CUTOFF:
-                err = 0.0
-                for sample, skel, fps in samples:
-                    opts = self._options(fps)
-                    opts.update(scale=scale, cutoff_hz=cutoff)
-                    out = _denoise_full(sample.noisy, sample.mask, skel, opts)["positions"]
-                    err += _mse(sample.clean, out) * len(out)
-                if best is None or err < best[0]:
-                    best = (err, scale, cutoff)
-        _, self.scale_, self.cutoff_hz_ = best
-        return self
 
     def denoise(self, noisy, mask, skeleton, fps):
         return self.denoise_full(noisy, mask, skeleton, fps)["positions"]
@@ -387,9 +345,3 @@ def _denoise_full(noisy, mask, skeleton, options):
                                   fps=options.get("fps", 30.0), scale=options.get("scale", 0.02),
                                   loss=options.get("loss", "cauchy"), pre=options.get("pre", 2))
     return {"positions": positions, "rotations": out["rotations"], "weights": out["weights"]}
-
-
-def _mse(clean, estimate) -> float:
-    """The thesis's mse (squared error summed over joints and coordinates, mean over frames)."""
-    d = np.asarray(clean) - np.asarray(estimate)
-    return float(np.mean(np.einsum("tjc,tjc->t", d, d)))

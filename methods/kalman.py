@@ -16,45 +16,31 @@ the displacement row is filtered as a track of its own (its ``q`` fitted on disp
 Its frame 0 is the representation's placeholder zero, not a measurement: it is never used
 and the output there is zero.
 
-Parameters, fitted in ``fit`` where left at ``"auto"`` (a value given is used as it is):
+Parameters (``None``: learned or tuned; a value given is used as it is):
 
 ``process_noise`` (q, m^2/s^3 for ``cv``, m^2/s^5 for ``ca``), one per joint
-    Maximum likelihood on the clean training clips: under the model the n-th difference of a
-    sampled track is a known moving average scaled by ``q``, so ``q`` has a closed-form ML
-    estimate (:func:`~mocapbench.methods._kalman_core.ml_process_noise`), pooled over the
-    joint's 3 coordinates and all training clips. Before any fit: :data:`DEFAULT_Q`.
-``robust``, ``outlier_noise``, ``measurement_noise`` (r, metres), ``gate`` (a probability, or None for no gating)
-    A small coordinate search, one parameter at a time with the others at their defaults
-    or best so far, in that order, then ``r`` once more: over :data:`ROBUST_GRID`,
-    :data:`OUTLIER_GRID`, :data:`R_GRID` and :data:`GATE_GRID`, each candidate scored by mean
-    squared error against the clean clips on the validation clips corrupted with the noise
-    the method will face (``mocapbench.noise.corrupt(clip, noise, seed)``); the training
-    clips stand in when there are no validation clips. Test clips are never seen. Before any
-    fit: :data:`DEFAULTS`.
-
-On the Bandai-Namco validation clips with the thesis's noise (``cv``; identity 0.68), the
-smoother's mse is 0.034 at best without outlier handling, 0.15 with the gate and gated
-samples dropped (gaps of fast motion bridged by the model), 0.023 with the gate and gated
-samples down-weighted (0.05 m), and 0.019 with the detector's flags down-weighted and no
-gate, which is what fit picks; for the filter 0.102, 0.080 and 0.075 (gate, detector).
-
-Fitted values end in an underscore: ``process_noise_`` (J,), ``robust_``,
-``outlier_noise_``, ``measurement_noise_``, ``gate_``, and ``search_`` (the mse of every
-candidate tried, keyed by (robust, outlier_noise, r, gate)).
+    Learned in ``fit`` by maximum likelihood on the clean training clips: under the model the
+    n-th difference of a sampled track is a known moving average scaled by ``q``, so ``q`` has
+    a closed-form ML estimate (:func:`~mocapbench.methods._kalman_core.ml_process_noise`),
+    pooled over the joint's 3 coordinates and all training clips. Before any fit:
+    :data:`DEFAULT_Q`. Fitted value: ``process_noise_`` (J,).
+``robust``, ``outlier_noise`` (metres, or ``"drop"``), ``measurement_noise`` (r, metres), ``gate`` (a probability, or ``"off"``)
+    Chosen by the tuner (:mod:`mocapbench.tuning`) from ``search_space``; untuned, the values
+    in ``param_defaults``. ``robust`` down-weights the samples the shared outlier detector
+    flags to a measurement noise of ``outlier_noise`` (``"drop"``: treated as missing).
 """
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
-from mocapbench.errors import InputError
+from mocapbench.errors import InputError, MocapbenchError
 
 from . import _kalman_core as core
 from .base import Method, register_method
 
-AUTO = "auto"
 #: q before any fit: about the median joint of the Bandai-Namco training clips (torso joints
 #: are near 0.05 m^2/s^3, hands up to 3 under ``cv``).
 DEFAULT_Q = {"cv": 0.2, "ca": 150.0}
@@ -62,17 +48,24 @@ DEFAULT_Q = {"cv": 0.2, "ca": 150.0}
 #: validation clips with the thesis's noise. The gate is off: behind the detector it rejects
 #: real fast motion more often than it catches a burst the detector missed (its best value
 #: there, 0.9999, gives a 15% larger mse); fit turns it on where it helps.
-DEFAULTS = {"robust": True, "outlier_noise": 0.05, "measurement_noise": 0.01, "gate": None}
-ROBUST_GRID = (False, True)
-OUTLIER_GRID = (None, 0.03, 0.05, 0.1, 0.2)
-R_GRID = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2)
-GATE_GRID = (None, 0.99, 0.999, 0.9999)
-SEARCH_ORDER = ("robust", "outlier_noise", "measurement_noise", "gate", "measurement_noise")
-GRIDS = {"robust": ROBUST_GRID, "outlier_noise": OUTLIER_GRID, "measurement_noise": R_GRID, "gate": GATE_GRID}
+DEFAULTS = {"robust": True, "outlier_noise": 0.05, "measurement_noise": 0.01, "gate": "off"}
+#: the tuner's candidates, searched in this order
+SEARCH_SPACE = {
+    "robust": (False, True),
+    "outlier_noise": ("drop", 0.03, 0.05, 0.1, 0.2),
+    "measurement_noise": (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2),
+    "gate": ("off", 0.99, 0.999, 0.9999),
+}
 
 
-def _auto(value) -> bool:
-    return isinstance(value, str) and value == AUTO
+def _gate(value) -> Optional[float]:
+    """The core's gate: None for ``"off"``."""
+    return None if value == "off" else value
+
+
+def _outlier_noise(value) -> Optional[float]:
+    """The core's outlier noise: None (flagged samples treated as missing) for ``"drop"``."""
+    return None if value == "drop" else value
 
 
 def _robust_detector():
@@ -86,24 +79,27 @@ def _robust_detector():
 
 def _check_params(model, process_noise, measurement_noise, gate, outlier_noise, robust) -> None:
     core.state_dim(model)
-    if not _auto(process_noise):
-        q = np.asarray(process_noise, dtype=float)
+    if process_noise is not None:
+        try:
+            q = np.asarray(process_noise, dtype=float)
+        except (TypeError, ValueError):
+            q = np.array([np.nan])
         if not np.all(q > 0) or not np.all(np.isfinite(q)):
-            raise InputError(f"process_noise must be 'auto' or positive, got {process_noise!r}")
-    for name, value, none_ok in (("measurement_noise", measurement_noise, False), ("outlier_noise", outlier_noise, True)):
-        if _auto(value) or (none_ok and value is None):
+            raise InputError(f"process_noise must be None (learned) or positive, got {process_noise!r}")
+    for name, value, word in (("measurement_noise", measurement_noise, None), ("outlier_noise", outlier_noise, "drop")):
+        if value is None or (word is not None and value == word):
             continue
         try:
-            ok = np.isfinite(float(value)) and float(value) >= 0
+            ok = not isinstance(value, str) and np.isfinite(float(value)) and float(value) >= 0
         except (TypeError, ValueError):
             ok = False
         if not ok:
-            raise InputError(f"{name} must be 'auto'{', None' if none_ok else ''} or a non-negative number of metres, "
-                             f"got {value!r}")
-    if not _auto(gate):
+            extra = f", {word!r}" if word else ""
+            raise InputError(f"{name} must be None (tuned){extra} or a non-negative number of metres, got {value!r}")
+    if gate is not None and gate != "off":
         core.gate_threshold(gate)
-    if not (_auto(robust) or isinstance(robust, (bool, np.bool_))):
-        raise InputError(f"robust must be 'auto', True or False, got {robust!r}")
+    if not (robust is None or isinstance(robust, (bool, np.bool_))):
+        raise InputError(f"robust must be None (tuned), True or False, got {robust!r}")
 
 
 def estimate(noisy: np.ndarray, mask: np.ndarray, roots: np.ndarray, fps: float, q, r, model: str,
@@ -132,8 +128,11 @@ def flag_outliers(noisy, mask, skeleton, fps, causal: bool) -> Optional[np.ndarr
 class _Kalman(Method):
     smoother: bool = True
 
-    def __init__(self, model: str = "cv", process_noise=AUTO, measurement_noise=AUTO, gate=AUTO,
-                 outlier_noise=AUTO, robust=AUTO):
+    search_space = SEARCH_SPACE
+    param_defaults = DEFAULTS
+
+    def __init__(self, model: str = "cv", process_noise=None, measurement_noise=None, gate=None,
+                 outlier_noise=None, robust=None):
         self.model = model
         self.process_noise = process_noise
         self.measurement_noise = measurement_noise
@@ -147,7 +146,7 @@ class _Kalman(Method):
 
     # -- resolved parameters ------------------------------------------------------------
     def _q(self, n_joints: int) -> np.ndarray:
-        if not _auto(self.process_noise):
+        if self.process_noise is not None:
             q = np.asarray(self.process_noise, dtype=float)
             if q.ndim > 1 or q.size not in (1, n_joints):
                 raise InputError(f"process_noise must be one value or one per joint ({n_joints}), got shape {q.shape}")
@@ -160,55 +159,23 @@ class _Kalman(Method):
                              f"this clip has {n_joints}")
         return fitted
 
-    def _value(self, name: str):
-        """A search parameter as given, else as fitted, else its default."""
-        value = getattr(self, name)
-        if not _auto(value):
-            return value
-        return getattr(self, name + "_", DEFAULTS[name])
-
     # -- the interface --------------------------------------------------------------------
     def fit(self, train: Sequence, validation: Sequence = (), *, noise="paper", seed: int = 0):
+        """Learns the process noise from the clean training clips (when not given)."""
         self._check()
-        train, validation = list(train), list(validation)
-        clips = train + validation
+        train = list(train)
+        clips = train + list(validation)
         if clips:
             n_joints = {c.skeleton.n_joints for c in clips}
             if len(n_joints) != 1:
                 raise InputError(f"clips of one skeleton expected, got joint counts {sorted(n_joints)}")
-        if _auto(self.process_noise):
+        if self.process_noise is None:
             if not train:
                 raise InputError("fitting the process noise needs training clips")
             self.process_noise_ = fit_process_noise(train, self.model)
-        searched = [name for name in SEARCH_ORDER if _auto(getattr(self, name))]
-        if not searched:
-            return self
-        scored = validation or train
-        if not scored:
-            raise InputError("choosing the measurement noise and gate needs validation (or training) clips")
-        batch = _NoisyBatch(scored, noise, seed, causal=not self.smoother)
-        q = self._q(batch.n_joints)
-        current = {name: self._value(name) for name in GRIDS}
-        if _robust_detector() is None:
-            current["robust"] = False
-        self.search_: Dict[tuple, float] = {}
-
-        def score(**change) -> float:
-            p = {**current, **change}
-            key = (bool(p["robust"]), p["outlier_noise"], p["measurement_noise"], p["gate"])
-            if key not in self.search_:
-                self.search_[key] = batch.mse(q, p["measurement_noise"], self.model, p["gate"], self.smoother,
-                                              p["robust"], p["outlier_noise"])
-            return self.search_[key]
-
-        for name in searched:
-            grid = GRIDS[name] if not (name == "robust" and _robust_detector() is None) else (False,)
-            current[name] = min(grid, key=lambda v: score(**{name: v}))  # ties: the first in grid order
-        for name in searched:
-            setattr(self, name + "_", current[name])
         return self
 
-    def denoise(self, noisy, mask, skeleton, fps):
+    def _inputs(self, noisy, mask, skeleton):
         self._check()
         noisy = np.asarray(noisy, dtype=np.float64)
         mask = np.asarray(mask, dtype=bool)
@@ -216,16 +183,94 @@ class _Kalman(Method):
             raise InputError(f"noisy must be (T, {skeleton.n_joints}, 3), got {noisy.shape}")
         if mask.shape != noisy.shape[:2]:
             raise InputError(f"mask must be {noisy.shape[:2]}, got {mask.shape}")
+        if noisy.shape[0] and not np.all(np.isfinite(noisy[mask])):
+            raise InputError("noisy has NaN or inf at entries the mask marks observed")
+        return noisy, mask
+
+    def _estimate(self, noisy, mask, skeleton, fps, flags, params):
+        flagged = flags() if params["robust"] else None
+        return estimate(noisy, mask, np.array([skeleton.root]), fps, self._q(skeleton.n_joints),
+                        float(params["measurement_noise"]), self.model, _gate(params["gate"]), self.smoother,
+                        flagged, _outlier_noise(params["outlier_noise"]))
+
+    def candidate_estimator(self, noisy, mask, skeleton, fps):
+        noisy, mask = self._inputs(noisy, mask, skeleton)
+        flags = _once(lambda: flag_outliers(noisy, mask, skeleton, fps, causal=not self.smoother))
+        fixed = {k: self.resolved(k) for k in SEARCH_SPACE}
+        return lambda params: self._estimate(noisy, mask, skeleton, fps, flags, {**fixed, **params})
+
+    def denoise(self, noisy, mask, skeleton, fps):
+        noisy, mask = self._inputs(noisy, mask, skeleton)
         if noisy.shape[0] == 0:
             return noisy.copy()
-        if not np.all(np.isfinite(noisy[mask])):
-            raise InputError("noisy has NaN or inf at entries the mask marks observed")
+        params = {k: self.resolved(k) for k in SEARCH_SPACE}
+        flags = lambda: flag_outliers(noisy, mask, skeleton, fps, causal=not self.smoother)  # noqa: E731
+        return self._estimate(noisy, mask, skeleton, fps, flags, params)
+
+    def stream(self, skeleton, fps):
+        """A stepper (``step(frame (J, 3), mask (J,)) -> (J, 3)``, ``reset()``) equal to
+        ``denoise`` frame by frame: the forward filter only (the smoother needs the future)."""
+        if self.smoother:
+            raise MocapbenchError(f"{type(self).__name__} smooths over the whole clip: it cannot stream "
+                                  f"(use kalman-causal, or a look-ahead)")
+        self._check()
+        return _KalmanStream(self, skeleton, fps)
+
+
+class _KalmanStream:
+    """The causal filter of :class:`KalmanFilter`, one frame at a time (its ``stream``): the
+    causal detector stepped (:class:`~mocapbench.methods._robust.CausalDetector`) and the
+    filter's recursion stepped (:class:`~mocapbench.methods._kalman_core.FilterStepper`), so
+    ``step`` equals row t of ``denoise`` on the frames stepped so far."""
+
+    def __init__(self, method: "_Kalman", skeleton, fps: float):
+        self.root, self.J = int(skeleton.root), skeleton.n_joints
+        params = {k: method.resolved(k) for k in SEARCH_SPACE}
+        self.detector = None
+        if params["robust"] and _robust_detector() is not None:
+            from ._robust import CausalDetector
+
+            self.detector = CausalDetector(skeleton, fps)
+        self.filter = core.FilterStepper(method.model, fps, method._q(self.J), float(params["measurement_noise"]),
+                                         self.J, _gate(params["gate"]), _outlier_noise(params["outlier_noise"]))
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = 0
+        self.filter.reset()
+        if self.detector is not None:
+            self.detector.reset()
+
+    def step(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        frame = np.asarray(frame, dtype=np.float64)
+        mask = np.asarray(mask, dtype=bool)
+        if frame.shape != (self.J, 3) or mask.shape != (self.J,):
+            raise InputError(f"a frame must be ({self.J}, 3) with a ({self.J},) mask, got {frame.shape} and {mask.shape}")
+        if not np.all(np.isfinite(frame[mask])):
+            raise InputError("the frame has NaN or inf at joints the mask marks observed")
         flagged = None
-        if self._value("robust"):
-            flagged = flag_outliers(noisy, mask, skeleton, fps, causal=not self.smoother)
-        return estimate(noisy, mask, np.array([skeleton.root]), fps, self._q(skeleton.n_joints),
-                        float(self._value("measurement_noise")), self.model, self._value("gate"), self.smoother,
-                        flagged, self._value("outlier_noise"))
+        if self.detector is not None:
+            flagged = mask & ~self.detector.step(np.where(mask[:, None], frame, 0.0), mask)
+        m = mask.copy()
+        if self.t == 0:
+            m[self.root] = False  # frame 0's displacement is a placeholder, not a measurement
+        out = self.filter.step(frame, m, flagged)
+        if self.t == 0:
+            out[self.root] = 0.0
+        self.t += 1
+        return out
+
+
+def _once(func):
+    """``func`` computed on the first call only (the detector's flags, shared by candidates)."""
+    box = []
+
+    def get():
+        if not box:
+            box.append(func())
+        return box[0]
+
+    return get
 
 
 def fit_process_noise(clips: Sequence, model: str) -> np.ndarray:
@@ -248,54 +293,6 @@ def fit_process_noise(clips: Sequence, model: str) -> np.ndarray:
         raise InputError("the training clips are too short or too still to fit the process noise")
     top = np.nanmax(q)
     return np.where(np.isfinite(q), np.maximum(q, 1e-6 * top), top)
-
-
-class _NoisyBatch:
-    """Clips corrupted once with the given noise, stacked along the joint axis (each clip's
-    joints are independent tracks, padded with unobserved frames to the longest clip) so
-    that one filter run scores a candidate on all of them. The detector's flags are
-    computed once, on first use."""
-
-    def __init__(self, clips: Sequence, noise, seed: int, causal: bool):
-        from mocapbench.noise import corrupt
-
-        self.clips = list(clips)
-        self.samples = [corrupt(clip, noise, seed) for clip in self.clips]
-        self.causal = causal
-        self.n_joints = J = self.clips[0].skeleton.n_joints
-        self.fps = float(self.clips[0].fps)
-        if any(float(c.fps) != self.fps for c in self.clips):
-            raise InputError("clips of one frame rate expected when fitting")
-        self.lengths = [len(s.clean) for s in self.samples]
-        T, width = max(self.lengths), J * len(self.samples)
-        self.noisy = np.zeros((T, width, 3))
-        self.clean = np.zeros_like(self.noisy)
-        self.mask = np.zeros((T, width), bool)
-        self.valid = np.zeros((T, width), bool)
-        for i, s in enumerate(self.samples):
-            cols, t = slice(i * J, (i + 1) * J), len(s.clean)
-            self.noisy[:t, cols], self.clean[:t, cols], self.mask[:t, cols] = s.noisy, s.clean, s.mask
-            self.valid[:t, cols] = True
-        self.roots = self.clips[0].skeleton.root + J * np.arange(len(self.samples))
-        self._flagged: Optional[np.ndarray] = None
-
-    def flagged(self) -> Optional[np.ndarray]:
-        if self._flagged is None:
-            self._flagged = np.zeros_like(self.mask)
-            J = self.n_joints
-            for i, (clip, s) in enumerate(zip(self.clips, self.samples)):
-                f = flag_outliers(s.noisy, s.mask, clip.skeleton, clip.fps, self.causal)
-                if f is not None:
-                    self._flagged[: len(s.clean), i * J:(i + 1) * J] = f
-        return self._flagged
-
-    def mse(self, q, r, model, gate, smoother, robust=False, outlier_noise=None) -> float:
-        """The thesis's mse (squared error summed over joints and coordinates, mean over
-        frames), over all clips' frames together."""
-        out = estimate(self.noisy, self.mask, self.roots, self.fps, np.tile(q, len(self.lengths)), r, model,
-                       gate, smoother, self.flagged() if robust else None, outlier_noise)
-        err = np.where(self.valid[..., None], out - self.clean, 0.0)
-        return float(np.einsum("tjc,tjc->", err, err) / sum(self.lengths))
 
 
 @register_method("kalman")

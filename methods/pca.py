@@ -33,17 +33,20 @@ displacement changes by millimetres from one frame to the next, so a burst of no
 out), and rejected or unobserved frames hold the last accepted displacement. That uses past
 frames only, so ``pca`` is causal.
 
-The number of components, the robust scale, the ridge, the keep threshold and the root
-threshold are chosen in ``fit`` by mse on the validation clips corrupted with the noise the
-method will face (never on test clips).
+``fit`` learns the subspace (every component of the clean training poses); the number of
+components kept, the robust scale, the ridge, the keep threshold and the root threshold are
+inference settings, chosen by the tuner (:mod:`mocapbench.tuning`) from ``search_space`` when
+left at ``None``.
 """
 
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence, Tuple
+import copy
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+from sklearn.decomposition import PCA
 
 from mocapbench.errors import InputError, MocapbenchError
 
@@ -172,13 +175,6 @@ def clean_root_displacement(
     return out
 
 
-def _mse(estimates: Sequence[np.ndarray], targets: Sequence[np.ndarray]) -> float:
-    """The thesis's mse over all frames of all clips: squared error summed over a frame's
-    rows and coordinates, mean over frames."""
-    num = sum(float(np.sum((e - c) ** 2)) for e, c in zip(estimates, targets))
-    return num / sum(c.shape[0] for c in targets)
-
-
 # -- training poses ---------------------------------------------------------------------------
 def _rotate_y(x: np.ndarray, angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
@@ -212,16 +208,14 @@ def augmented_positions(clip, rotations: int, mirror: bool):
 
 
 # -- the denoisers ----------------------------------------------------------------------------
-#: The searched settings, in the order of the coordinate search.
-SEARCHED = ("n_components", "scale", "ridge")
 
 
 @register_method("pca", causal=True)
 class PCADenoiser(Method):
     """Robust projection of every frame's pose onto a PCA subspace of clean poses.
 
-    Parameters; those that are ``None`` are chosen on validation data in ``fit`` from the
-    matching ``*_grid``:
+    Parameters; those that are ``None`` are chosen by the tuner from ``search_space`` (or take
+    ``param_defaults`` untuned):
 
     n_components: principal components kept.
     scale: robust scale in metres. Huber weights are ``min(1, scale / r)`` for a joint whose
@@ -240,29 +234,28 @@ class PCADenoiser(Method):
     root_window, root_threshold: the root row's outlier test (frames, metres; see
         :func:`clean_root_displacement`).
 
-    The search over (n_components, scale, ridge) is coordinate-wise: from the defaults,
-    each setting in turn takes its best grid value with the others held, until a full
-    round changes nothing (at most ``search_rounds`` rounds). The keep threshold and the
-    root threshold cost nothing extra and are searched exhaustively. Without validation
-    data the defaults below are used (n_components: the fewest components explaining
-    ``DEFAULT_VARIANCE`` of the training variance).
+    Untuned, ``n_components`` is the fewest components explaining ``DEFAULT_VARIANCE`` of the
+    training variance.
 
-    Fitted attributes: ``pca_`` (scikit-learn PCA), ``mean_`` ((U, 3)) and ``components_``
-    ((U, 3, n_components_)) with U the pose's units (joints, or window frames x joints),
-    ``n_components_``, ``scale_``, ``ridge_``, ``keep_threshold_`` (None when not keeping),
-    ``root_threshold_``, ``validation_scores_`` ({(n_components, scale, ridge,
-    keep_threshold): pose mse}), ``root_validation_scores_``, ``n_joints_``, ``root_``.
+    Fitted attributes: ``basis_`` ((K, U * 3), every principal axis), ``explained_variance_``
+    and ``explained_variance_ratio_`` ((K,)), ``mean_`` ((U, 3)) with U the pose's units
+    (joints, or window frames x joints), ``n_joints_``, ``root_``; the settings in use are
+    ``n_components_``, ``components_`` ((U, 3, n_components_)), ``variance_``, ``scale_``,
+    ``ridge_``, ``keep_threshold_`` (None when not keeping) and ``root_threshold_``.
     """
 
     causal = True  # the pose part is per frame; the root filter looks back only
     needs_fit = True
 
-    # Used when there is no validation data, and where the search starts (values validation
-    # chose on the Bandai-Namco training data under the paper noise).
-    DEFAULT_SCALE = 0.08
-    DEFAULT_RIDGE = 1e-3
-    DEFAULT_KEEP_THRESHOLD = 0.03
-    DEFAULT_ROOT_THRESHOLD = 0.03
+    search_space = {
+        "n_components": (8, 16, 24, 32, 40, 48),
+        "scale": (0.03, 0.05, 0.08, 0.12),
+        "ridge": (3e-4, 1e-3, 3e-3),
+        "keep_threshold": (0.02, 0.03, 0.05, 0.08),
+        "root_threshold": (0.02, 0.03, 0.05, 0.08),
+    }
+    # Untuned values, and where the search starts (n_components: the variance rule below).
+    param_defaults = {"scale": 0.08, "ridge": 1e-3, "keep_threshold": 0.03, "root_threshold": 0.03}
     DEFAULT_VARIANCE = 0.999
 
     def __init__(
@@ -278,12 +271,6 @@ class PCADenoiser(Method):
         mirror: bool = True,
         root_window: int = 31,
         root_threshold: Optional[float] = None,
-        n_components_grid: Sequence[int] = (8, 16, 24, 32, 40, 48),
-        scale_grid: Sequence[float] = (0.03, 0.05, 0.08, 0.12),
-        ridge_grid: Sequence[float] = (3e-4, 1e-3, 3e-3),
-        keep_threshold_grid: Sequence[float] = (0.02, 0.03, 0.05, 0.08),
-        root_threshold_grid: Sequence[float] = (0.02, 0.03, 0.05, 0.08),
-        search_rounds: int = 2,
     ):
         self.n_components = n_components
         self.scale = scale
@@ -296,17 +283,10 @@ class PCADenoiser(Method):
         self.mirror = mirror
         self.root_window = root_window
         self.root_threshold = root_threshold
-        self.n_components_grid = n_components_grid
-        self.scale_grid = scale_grid
-        self.ridge_grid = ridge_grid
-        self.keep_threshold_grid = keep_threshold_grid
-        self.root_threshold_grid = root_threshold_grid
-        self.search_rounds = search_rounds
 
     @classmethod
     def conformance_params(cls):
-        return {"n_components_grid": (4, 8), "scale_grid": (0.05,), "ridge_grid": (1e-3,),
-                "keep_threshold_grid": (0.05,), "root_threshold_grid": (0.03,)}
+        return {"n_components": 4}
 
     # -- shapes --------------------------------------------------------------
     def _pose_joints(self, n_joints: int, root: int) -> np.ndarray:
@@ -323,10 +303,42 @@ class PCADenoiser(Method):
     def _units(self) -> int:
         return len(self._joints_)
 
-    def _set_components(self, k: int) -> None:
-        self.n_components_ = int(k)
-        self.components_ = self.pca_.components_[:k].T.reshape(self._units, 3, k)
-        self.variance_ = self.pca_.explained_variance_[:k]
+    # -- the settings in use (resolved from the parameters) --------------------------------
+    def resolved(self, name):
+        value = super().resolved(name)
+        if name == "n_components" and value is None and hasattr(self, "explained_variance_ratio_"):
+            ratio = np.cumsum(self.explained_variance_ratio_)
+            value = int(np.searchsorted(ratio, self.DEFAULT_VARIANCE)) + 1
+        return value
+
+    @property
+    def n_components_(self) -> int:
+        return max(1, min(int(self.resolved("n_components")), len(self.explained_variance_)))
+
+    @property
+    def components_(self) -> np.ndarray:
+        k = self.n_components_
+        return self.basis_[:k].T.reshape(self._units, 3, k)
+
+    @property
+    def variance_(self) -> np.ndarray:
+        return self.explained_variance_[: self.n_components_]
+
+    @property
+    def scale_(self) -> float:
+        return float(self.resolved("scale"))
+
+    @property
+    def ridge_(self) -> float:
+        return float(self.resolved("ridge"))
+
+    @property
+    def keep_threshold_(self) -> Optional[float]:
+        return float(self.resolved("keep_threshold")) if self.keep_observed else None
+
+    @property
+    def root_threshold_(self) -> float:
+        return float(self.resolved("root_threshold"))
 
     # -- fit -------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -334,21 +346,23 @@ class PCADenoiser(Method):
             raise InputError(f"weight must be one of {WEIGHTS}, not {self.weight!r}")
         if int(self.n_iter) < 0 or int(self.rotations) < 1 or int(self.root_window) < 1:
             raise InputError("n_iter must be >= 0, rotations and root_window >= 1")
+        if self.n_components is not None and (isinstance(self.n_components, bool) or int(self.n_components) < 1):
+            raise InputError(f"n_components must be a positive integer or None, got {self.n_components!r}")
         for name in ("scale", "ridge", "keep_threshold", "root_threshold"):
             value = getattr(self, name)
-            grid = [value] if value is not None else list(getattr(self, name + "_grid"))
-            if not grid or any(not np.isfinite(float(v)) or float(v) < 0 or (name == "scale" and float(v) == 0) for v in grid):
-                raise InputError(f"{name} (or {name}_grid) must be non-empty, finite and >= 0 (scale > 0), got {grid}")
+            if value is None:
+                continue
+            if not np.isfinite(float(value)) or float(value) < 0 or (name == "scale" and float(value) == 0):
+                raise InputError(f"{name} must be finite and >= 0 (scale > 0), got {value!r}")
 
     def fit(self, train, validation=(), *, noise="paper", seed=0):
-        from sklearn.decomposition import PCA
-
-        train, validation = list(train), list(validation)
+        """Learns the subspace: every principal axis of the clean (augmented) training poses."""
+        train = list(train)
         if not train:
             raise InputError(f"{type(self).__name__}.fit needs at least one training clip")
         self._check_params()
         skeleton = train[0].skeleton
-        for clip in train + validation:
+        for clip in train + list(validation):
             if not clip.skeleton.same_topology(skeleton) or clip.skeleton.root != skeleton.root:
                 raise InputError(
                     f"clip {clip.name!r} has a skeleton unlike {train[0].name!r}'s; "
@@ -362,115 +376,31 @@ class PCADenoiser(Method):
         max_k = min(rows.shape[0], rows.shape[1] - 1)
         if max_k < 1:
             raise InputError(f"{type(self).__name__}.fit needs at least two training poses, got {rows.shape[0]}")
-        wanted = [self.n_components] if self.n_components is not None else list(self.n_components_grid)
-        ks = sorted({min(int(k), max_k) for k in wanted if int(k) >= 1})
-        if not ks:
-            raise InputError(f"no usable number of components in {wanted}")
-        self.pca_ = PCA(n_components=max_k if self.n_components is None and not validation else ks[-1],
-                        svd_solver="full").fit(rows)
-        self.mean_ = self.pca_.mean_.reshape(self._units, 3)
-
-        grids = {
-            "n_components": ks,
-            "scale": [self.scale] if self.scale is not None else sorted(float(v) for v in self.scale_grid),
-            "ridge": [self.ridge] if self.ridge is not None else sorted(float(v) for v in self.ridge_grid),
-        }
-        keeps = [None]
-        if self.keep_observed:
-            keeps = [self.keep_threshold] if self.keep_threshold is not None else sorted(
-                float(v) for v in self.keep_threshold_grid)
-        roots = [self.root_threshold] if self.root_threshold is not None else sorted(
-            float(v) for v in self.root_threshold_grid)
-        self.validation_scores_: Dict[Tuple, float] = {}
-        self.root_validation_scores_: Dict[float, float] = {}
-
-        if not validation:
-            if self.n_components is None:
-                ratio = np.cumsum(self.pca_.explained_variance_ratio_)
-                k_default = min(int(np.searchsorted(ratio, self.DEFAULT_VARIANCE)) + 1, max_k)
-            else:
-                k_default = ks[0]
-            self._set_components(k_default)
-            self.scale_ = float(self.scale if self.scale is not None else self.DEFAULT_SCALE)
-            self.ridge_ = float(self.ridge if self.ridge is not None else self.DEFAULT_RIDGE)
-            self.keep_threshold_ = None if not self.keep_observed else float(
-                self.keep_threshold if self.keep_threshold is not None else self.DEFAULT_KEEP_THRESHOLD)
-            self.root_threshold_ = float(
-                self.root_threshold if self.root_threshold is not None else self.DEFAULT_ROOT_THRESHOLD)
-            return self
-
-        from mocapbench.noise import corrupt
-
-        samples = [corrupt(clip, noise, seed) for clip in validation]
-        self._search(samples, grids, keeps)
-        self._search_root(samples, roots)
+        pca = PCA(n_components=max_k, svd_solver="full").fit(rows)
+        self.basis_ = pca.components_
+        self.explained_variance_ = pca.explained_variance_
+        self.explained_variance_ratio_ = pca.explained_variance_ratio_
+        self.mean_ = pca.mean_.reshape(self._units, 3)
         return self
 
-    def _score(self, samples, k, scale, ridge, keeps) -> Tuple[float, Optional[float]]:
-        """Pose mse on the validation samples of one setting, for each keep threshold;
-        returns the best (mse, keep threshold)."""
-        self._set_components(k)
-        self.scale_, self.ridge_ = scale, ridge
-        sums = np.zeros(len(keeps))
-        frames = 0
-        for smp in samples:
-            mask = np.asarray(smp.mask, dtype=bool)
-            x, observed, recon = self._reconstruct_pose(np.asarray(smp.noisy, dtype=np.float64), mask)
-            clean = smp.clean[:, self._joints_]
-            for i, keep in enumerate(keeps):
-                sums[i] += np.sum((self._keep(x, observed, recon, keep) - clean) ** 2)
-            frames += clean.shape[0]
-        scores = sums / frames
-        for keep, score in zip(keeps, scores):
-            self.validation_scores_[(k, scale, ridge, keep)] = float(score)
-        best = int(np.argmin(scores))
-        return float(scores[best]), keeps[best]
+    def candidate_estimator(self, noisy, mask, skeleton, fps):
+        # The projection depends on (n_components, scale, ridge) only: the keep and root
+        # thresholds reuse the last projection made.
+        noisy, mask = self._check_input(noisy, mask, skeleton)
+        last: Dict[str, Tuple] = {}
 
-    def _search(self, samples, grids, keeps) -> None:
-        """Coordinate search over ``grids`` (see the class docstring); sets the winner."""
-        ratio = np.cumsum(self.pca_.explained_variance_ratio_)
-        start_k = int(np.searchsorted(ratio, self.DEFAULT_VARIANCE)) + 1
-        defaults = {"n_components": start_k, "scale": self.DEFAULT_SCALE, "ridge": self.DEFAULT_RIDGE}
-        # Start from the grid value nearest each default.
-        current = {n: min(grids[n], key=lambda v, d=defaults[n]: abs(np.log(v + 1e-12) - np.log(d))) for n in SEARCHED}
-        cache: Dict[Tuple, Tuple[float, Optional[float]]] = {}
+        def estimate(params):
+            trial = copy.copy(self).set_params(**params)
+            key = (trial.n_components_, trial.scale_, trial.ridge_)
+            if last.get("key") != key:
+                last["key"], last["pose"] = key, trial._reconstruct_pose(noisy, mask)
+            return trial._assemble(noisy, mask, *last["pose"])
 
-        def score(cfg):
-            key = tuple(cfg[n] for n in SEARCHED)
-            if key not in cache:
-                cache[key] = self._score(samples, *key, keeps)
-            return cache[key]
-
-        for _ in range(max(1, int(self.search_rounds))):
-            changed = False
-            for name in SEARCHED:
-                if len(grids[name]) == 1:
-                    continue
-                best = min(grids[name], key=lambda v: score({**current, name: v})[0])
-                changed |= best != current[name]
-                current[name] = best
-            if not changed:
-                break
-        _, keep = score(current)
-        self._set_components(current["n_components"])
-        self.scale_, self.ridge_, self.keep_threshold_ = current["scale"], current["ridge"], keep
-
-    def _search_root(self, samples, thresholds) -> None:
-        r = self.root_
-        best = None
-        for thr in thresholds:
-            est = [clean_root_displacement(np.where(np.asarray(s.mask)[:, r, None], s.noisy[:, r], 0.0),
-                                           np.asarray(s.mask, bool)[:, r], window=int(self.root_window),
-                                           threshold=thr) for s in samples]
-            score = _mse(est, [s.clean[:, r] for s in samples])
-            self.root_validation_scores_[thr] = score
-            if best is None or score < best[0]:
-                best = (score, thr)
-        self.root_threshold_ = best[1]
+        return estimate
 
     # -- denoise ---------------------------------------------------------------------
     def _check_input(self, noisy, mask, skeleton):
-        if not hasattr(self, "pca_"):
+        if not hasattr(self, "basis_"):
             raise MocapbenchError(f"{type(self).__name__} must be fitted before denoise (call fit)")
         noisy = np.asarray(noisy, dtype=np.float64)
         mask = np.asarray(mask)
@@ -507,14 +437,62 @@ class PCADenoiser(Method):
 
     def denoise(self, noisy, mask, skeleton, fps):
         noisy, mask = self._check_input(noisy, mask, skeleton)
+        return self._assemble(noisy, mask, *self._reconstruct_pose(noisy, mask))
+
+    def stream(self, skeleton, fps):
+        """A stepper (``step(frame (J, 3), mask (J,)) -> (J, 3)``, ``reset()``) equal to
+        ``denoise`` frame by frame (:class:`_PCAStream`); ``pca-window`` needs later frames."""
+        if not self.causal:
+            raise MocapbenchError(f"{type(self).__name__} reads whole windows of frames: it cannot stream "
+                                  f"(use pca, or a look-ahead)")
+        self._check_input(np.zeros((0, self.n_joints_, 3)), np.zeros((0, self.n_joints_), bool), skeleton)
+        return _PCAStream(self)
+
+    def _assemble_pose(self, noisy, mask):
+        """The output's pose rows (the root row left as it is in ``noisy``)."""
+        out = np.array(noisy, dtype=np.float64, copy=True)
+        out[:, self._joints_] = self._keep(*self._reconstruct_pose(noisy, mask), self.keep_threshold_)
+        return out
+
+    def _assemble(self, noisy, mask, x, observed, recon):
+        """The output from a pose reconstruction: kept observed joints, and the root row."""
         out = np.empty_like(noisy)
-        x, observed, recon = self._reconstruct_pose(noisy, mask)
         out[:, self._joints_] = self._keep(x, observed, recon, self.keep_threshold_)
         r = self.root_
         out[:, r] = clean_root_displacement(
             np.where(mask[:, r, None], noisy[:, r], 0.0), mask[:, r],
             window=int(self.root_window), threshold=self.root_threshold_,
         )
+        return out
+
+
+class _PCAStream:
+    """``pca`` one frame at a time: the pose is per frame already; the root's outlier test
+    (:func:`clean_root_displacement`) reads the observed displacements of the previous
+    ``root_window`` frames and holds the last accepted one, which is all the state it keeps."""
+
+    def __init__(self, method: PCADenoiser):
+        self.method = method
+        self.reset()
+
+    def reset(self) -> None:
+        self.past = np.full((int(self.method.root_window), 3), np.nan)  # oldest first; NaN: unobserved
+        self.accepted = np.zeros(3)
+
+    def step(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        m = self.method
+        noisy, mask = m._check_input(np.asarray(frame)[None], np.asarray(mask)[None], None)
+        out = m._assemble_pose(noisy, mask)[0]
+        r = m.root_
+        disp = np.where(mask[0, r], noisy[0, r], 0.0)
+        if self.past.shape[0]:
+            reference = window_nanmedian(self.past.T)
+            if mask[0, r] and not np.linalg.norm(disp - reference) > m.root_threshold_:
+                self.accepted = disp
+            self.past = np.concatenate([self.past[1:], np.where(mask[0, r], disp, np.nan)[None]])
+        elif mask[0, r]:
+            self.accepted = disp
+        out[r] = self.accepted
         return out
 
 
@@ -532,9 +510,14 @@ class PCAWindowDenoiser(PCADenoiser):
     """
 
     causal = False
-    DEFAULT_SCALE = 0.02
-    DEFAULT_RIDGE = 3e-4
-    DEFAULT_KEEP_THRESHOLD = 0.05
+    search_space = {
+        "n_components": (32, 48, 64, 96),
+        "scale": (0.015, 0.02, 0.03, 0.05),
+        "ridge": (3e-4, 1e-3, 3e-3),
+        "keep_threshold": (0.02, 0.03, 0.05, 0.08),
+        "root_threshold": (0.02, 0.03, 0.05, 0.08),
+    }
+    param_defaults = {"scale": 0.02, "ridge": 3e-4, "keep_threshold": 0.05, "root_threshold": 0.03}
 
     def __init__(
         self,
@@ -552,12 +535,6 @@ class PCAWindowDenoiser(PCADenoiser):
         mirror: bool = True,
         root_window: int = 31,
         root_threshold: Optional[float] = None,
-        n_components_grid: Sequence[int] = (32, 48, 64, 96),
-        scale_grid: Sequence[float] = (0.015, 0.02, 0.03, 0.05),
-        ridge_grid: Sequence[float] = (3e-4, 1e-3, 3e-3),
-        keep_threshold_grid: Sequence[float] = (0.02, 0.03, 0.05, 0.08),
-        root_threshold_grid: Sequence[float] = (0.02, 0.03, 0.05, 0.08),
-        search_rounds: int = 2,
     ):
         self.window = window
         self.hop = hop
@@ -566,14 +543,11 @@ class PCAWindowDenoiser(PCADenoiser):
             n_components=n_components, scale=scale, ridge=ridge, keep_threshold=keep_threshold,
             keep_observed=keep_observed, weight=weight, n_iter=n_iter, rotations=rotations,
             mirror=mirror, root_window=root_window, root_threshold=root_threshold,
-            n_components_grid=n_components_grid, scale_grid=scale_grid, ridge_grid=ridge_grid,
-            keep_threshold_grid=keep_threshold_grid, root_threshold_grid=root_threshold_grid,
-            search_rounds=search_rounds,
         )
 
     @classmethod
     def conformance_params(cls):
-        return {**super().conformance_params(), "window": 4, "hop": 2, "n_components_grid": (8, 16)}
+        return {"window": 4, "hop": 2, "n_components": 8}
 
     def _pose_joints(self, n_joints, root):
         if int(self.window) < 1 or int(self.hop) < 1 or int(self.train_hop) < 1:

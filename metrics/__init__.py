@@ -8,6 +8,7 @@ calling convention).
 
 from .core import (
     METRICS,
+    badness,
     ble,
     bone_vectors,
     check_pair,
@@ -20,9 +21,11 @@ from .core import (
     score,
 )
 from .extra import accel, mpjpe, mpjpe_worst1, pa_mpjpe, per_frame_mpjpe, procrustes_align
+from .world import lag, peak_speed, root_drift_final, root_drift_max, world_mpjpe
 
 __all__ = [
     "METRICS",
+    "badness",
     "register_metric",
     "metric_info",
     "score",
@@ -39,4 +42,9 @@ __all__ = [
     "mpjpe_worst1",
     "per_frame_mpjpe",
     "procrustes_align",
+    "world_mpjpe",
+    "root_drift_final",
+    "root_drift_max",
+    "lag",
+    "peak_speed",
 ]

@@ -7,7 +7,8 @@ frame, every other row relative to the root of the same frame). ``y_true`` comes
 Calling convention. A metric is registered with metadata:
 
 ``better``
-    ``"lower"``, ``"higher"`` or ``"one"`` (closest to 1 is best).
+    ``"lower"``, ``"higher"``, ``"one"`` (closest to 1 is best) or ``"zero"`` (closest to 0,
+    for signed values such as a lag).
 ``unit``
     the unit of the value (``"m^2"``, ``"mm"``, ...).
 ``needs``
@@ -37,7 +38,7 @@ from mocapbench.registry import Registry
 
 METRICS: Registry = Registry("metric", entry_point_group="mocapbench.metrics")
 
-BETTER = ("lower", "higher", "one")
+BETTER = ("lower", "higher", "one", "zero")
 
 
 def register_metric(name: str, *, better: str, unit: str, needs: Sequence[str] = (), doc: Optional[str] = None):
@@ -66,6 +67,20 @@ def metric_info(name: str) -> Dict[str, object]:
         "needs": tuple(meta.get("needs", ())),
         "doc": meta.get("doc", ""),
     }
+
+
+def badness(name: str, value: float) -> float:
+    """``value`` of metric ``name`` as a loss (lower is better) by the metric's ``better``:
+    itself for ``lower``, its negative for ``higher``, its distance from 1 for ``one``. The one
+    place that reads a metric's direction."""
+    better = metric_info(name)["better"]
+    if better == "higher":
+        return -float(value)
+    if better == "one":
+        return abs(float(value) - 1.0)
+    if better == "zero":
+        return abs(float(value))
+    return float(value)
 
 
 def _names(names: Optional[Iterable[str] | str]) -> list:

@@ -298,7 +298,7 @@ def test_chain_params_roundtrip():
 
 
 def test_ik_beats_identity_and_linear_fill_on_toy_noise():
-    ik = IK(tune=False)
+    ik = IK()
     for seed in range(3):
         clean, noisy, mask = toy_sample(seed)
         out = ik.denoise(noisy, mask, toy_skeleton(), FPS)
@@ -313,7 +313,7 @@ def test_denoise_full_and_the_root_row():
     mask[30:40, 0] = False
     noisy[30:40, 0] = 0.0
     sk = toy_skeleton()
-    out = IK(tune=False, root="fill").denoise_full(noisy, mask, sk, FPS)
+    out = IK(root="fill").denoise_full(noisy, mask, sk, FPS)
     assert out["positions"].shape == noisy.shape and out["rotations"].shape == noisy.shape[:2] + (3, 3)
     assert out["weights"].shape == mask.shape
     row = out["positions"][:, 0]
@@ -369,7 +369,7 @@ def test_on_shared_clips_with_the_thesis_noise_ik_far_beats_linear_fill(bandai_f
     from mocapbench.datasets.bvh_dataset import clip_from_bvh
     from mocapbench.noise import corrupt
 
-    ik, fill = IK(tune=False), create_method("linear-fill")
+    ik, fill = IK(), create_method("linear-fill")
     for path in bandai_files[:2]:
         clip = clip_from_bvh(bvhfile.load(path), scale=0.01)
         s = corrupt(clip, "paper", seed=3)

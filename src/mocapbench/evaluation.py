@@ -10,6 +10,7 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from mocapbench.errors import MocapbenchError
+from mocapbench.tuning import Budget, tune
 
 
 # -- data sets ------------------------------------------------------------------
@@ -30,13 +31,12 @@ def get_dataset(name: str, options: Optional[Dict[str, Any]] = None):
 
 
 def check_compatible(train_ds, test_ds) -> None:
+    from mocapbench.hints import skeleton_difference
+
     a, b = train_ds.skeleton, test_ds.skeleton
     if not a.same_topology(b):
-        raise MocapbenchError(
-            f"skeletons do not match: training data {train_ds.name!r} has {a.n_joints} joints "
-            f"({', '.join(a.names[:4])}, ...), test data {test_ds.name!r} has {b.n_joints} "
-            f"({', '.join(b.names[:4])}, ...); cross-data-set evaluation needs one skeleton"
-        )
+        what = skeleton_difference(a, b, f"training data {train_ds.name!r}", f"test data {test_ds.name!r}")
+        raise MocapbenchError(f"skeletons do not match: {what}; cross-data-set evaluation needs one skeleton")
 
 
 # -- metrics --------------------------------------------------------------------
@@ -60,15 +60,15 @@ def mean_over_clips(per_clip: Dict[str, Dict[str, float]]) -> Dict[str, float]:
 
 
 # -- methods --------------------------------------------------------------------
-def fit_method(method: str, params: Dict[str, Any], train_ds, noise: str, seed: int = 0,
-               limit: Optional[int] = None):
-    """A method fitted on the training split, tuned on the validation split (the first
-    ``limit`` clips of each where given)."""
+def fit_method(method: str, params: Dict[str, Any], train_ds, noise: Any, seed: int = 0,
+               limit: Optional[int] = None, metric: str = "mse", budget: Optional[Budget] = None):
+    """A method fitted on the training split and tuned (:func:`mocapbench.tuning.tune`) on the
+    validation split corrupted with ``noise`` (the first ``limit`` clips of each where given)."""
     from mocapbench.methods import create_method
 
     m = create_method(method, **(params or {}))
-    return m.fit(train_ds.clips("train", limit=limit), train_ds.clips("validation", limit=limit),
-                 noise=noise, seed=seed)
+    return tune(m, train_ds.clips("train", limit=limit), train_ds.clips("validation", limit=limit),
+                noise=noise, seed=seed, metric=metric, budget=budget or Budget())
 
 
 def run_cell(model, test_clips: Sequence, noise: str, seed: int) -> Dict[str, Any]:

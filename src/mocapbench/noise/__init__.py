@@ -51,9 +51,21 @@ def register_noise(name: str):
 
 
 def create_noise(name_or_model: Any, **params) -> NoiseModel:
+    """A model instance from a registered name, a ``name@level`` severity spec
+    (:mod:`mocapbench.noise.severity`), or a model (returned as it is)."""
     if isinstance(name_or_model, NoiseModel):
         return name_or_model
+    if isinstance(name_or_model, str) and "@" in name_or_model:
+        from .severity import create  # a built-in module of this package, which imports this one
+
+        return create(name_or_model, **params)
     return NOISE.get(name_or_model)(**params)
+
+
+def base_name(spec: str) -> str:
+    """The registered model behind a spec: ``gaps@3`` -> ``gaps``, ``x@0`` -> ``clean``."""
+    name, _, level = spec.partition("@")
+    return "clean" if level.strip() == "0" else name
 
 
 def sample_rng(seed: int, clip_name: str) -> np.random.Generator:
@@ -78,4 +90,4 @@ def _load_builtins() -> None:
 
 NOISE.add_builtins(_load_builtins)
 
-__all__ = ["NOISE", "NoiseModel", "NoisySample", "register_noise", "create_noise", "corrupt", "sample_rng"]
+__all__ = ["NOISE", "NoiseModel", "NoisySample", "base_name", "register_noise", "create_noise", "corrupt", "sample_rng"]
