@@ -14,6 +14,7 @@ output at frame t depends on input frames <= t only (the conformance check tests
 
 from __future__ import annotations
 
+import copy
 import functools
 import inspect
 from typing import Any, Callable, ClassVar, Dict, List, Optional, Sequence
@@ -21,17 +22,58 @@ from typing import Any, Callable, ClassVar, Dict, List, Optional, Sequence
 import numpy as np
 
 from mocapbench.errors import ParameterError
-from mocapbench.registry import Registry, RegistryError
+from mocapbench.registry import Registry, RegistryError, did_you_mean, did_you_mean
 
 METHODS: Registry = Registry("method", entry_point_group="mocapbench.methods")
 
 
 class Method:
-    """Base class of denoisers (see the module docstring for the contract)."""
+    """Base class of denoisers (see the module docstring for the contract).
+
+    Tuning lives outside the method (:mod:`mocapbench.tuning`): a method declares
+    ``search_space``, the candidate values of some of its own ``__init__`` parameters; a
+    parameter left at ``None`` is "tune me", the one sentinel. ``param_defaults`` gives the
+    value a ``None`` parameter takes when nothing tunes it (no validation clips, or denoise
+    before any tuning). ``fit`` only learns from the clean training clips (a learned method
+    trains there with the given noise); it never searches. Searched parameters must not change
+    what ``fit`` learns, so the tuner fits once and scores every candidate on that fit.
+    """
 
     causal: ClassVar[bool] = False
     #: True when ``denoise`` is meaningless before ``fit`` (the runner then always fits).
     needs_fit: ClassVar[bool] = False
+    #: parameter -> candidate values the tuner tries (only for parameters left at None)
+    search_space: ClassVar[Dict[str, Sequence[Any]]] = {}
+    #: parameter -> the value a None parameter takes when nothing tunes it
+    param_defaults: ClassVar[Dict[str, Any]] = {}
+    #: True for learned methods whose ``fit`` trains a model (``train_model`` is theirs)
+    trainable: ClassVar[bool] = False
+
+    @classmethod
+    def conformance_params(cls) -> Dict[str, Any]:
+        """Parameters that make this method quick enough for the conformance checks."""
+        return {}
+
+    def training_info(self) -> Optional[Dict[str, Any]]:
+        """What a learned model reports of its training budget (None for other methods)."""
+        return None
+
+    def resolved(self, name: str) -> Any:
+        """A parameter's value, with ``None`` replaced by its entry in ``param_defaults``."""
+        value = getattr(self, name)
+        return self.param_defaults.get(name) if value is None else value
+
+    def candidate_estimator(self, noisy: np.ndarray, mask: np.ndarray, skeleton, fps: float) -> Callable[[Dict[str, Any]], np.ndarray]:
+        """For the tuner: a function of a candidate's parameters giving the estimate for this
+        clip. A method may override it to do the work that no searched parameter changes once
+        per clip (the fast path for scoring many candidates); the default copies the method,
+        sets the candidate's parameters and denoises."""
+        def estimate(params: Dict[str, Any]) -> np.ndarray:
+            trial = copy.copy(self)
+            trial.set_params(**params)
+            return trial.denoise(noisy, mask, skeleton, fps)
+
+        return estimate
 
     # -- scikit-learn style parameters -------------------------------------
     @classmethod
@@ -50,7 +92,8 @@ class Method:
         valid = set(self._param_names())
         for key, value in params.items():
             if key not in valid:
-                raise ParameterError(f"{type(self).__name__} has no parameter {key!r} (has {sorted(valid)})")
+                raise ParameterError(f"{type(self).__name__} has no parameter {key!r}"
+                                     f"{did_you_mean(key, valid)} (valid: {', '.join(sorted(valid))})")
             setattr(self, key, value)
         return self
 
@@ -114,11 +157,16 @@ def register_method(name: str, *, causal: Optional[bool] = None, **defaults: Any
             if not issubclass(obj, Method):
                 raise TypeError(f"{obj.__name__} must subclass mocapbench.methods.Method")
             factory = functools.partial(obj, **defaults) if defaults else obj
-            is_causal = obj.causal if causal is None else causal
         else:
             factory = functools.partial(FunctionMethod, obj, bool(causal), **defaults)
-            is_causal = bool(causal)
-        METHODS.register(name, factory, causal=bool(is_causal), defaults=dict(defaults))
+        # Metadata comes from the configured instance (a class may compute ``causal`` from its
+        # parameters); an explicit ``causal=`` must agree with it.
+        instance = factory()
+        is_causal = bool(instance.causal)
+        if causal is not None and bool(causal) != is_causal:
+            raise TypeError(f"method {name!r}: registered with causal={causal} but its instance says {is_causal}")
+        METHODS.register(name, factory, causal=is_causal, defaults=dict(defaults),
+                         trainable=bool(instance.trainable))
         return obj
 
     return wrap
@@ -144,7 +192,9 @@ def create_method(name: str, **params: Any) -> Method:
         for key, value in plain.items():
             takers = [m for m in methods if key in m.get_params()]
             if not takers:
-                raise ParameterError(f"no stage of {name!r} has a parameter {key!r}")
+                known = sorted({k for m in methods for k in m.get_params()})
+                raise ParameterError(f"no stage of {name!r} has a parameter {key!r}{did_you_mean(key, known)} "
+                                     f"(valid: {', '.join(known)}; STAGE.PARAM sets one stage)")
             for m in takers:
                 m.set_params(**{key: value})
         unknown = [k for k in params if "." in k and k.split(".", 1)[0] not in stages]
@@ -152,6 +202,13 @@ def create_method(name: str, **params: Any) -> Method:
             raise ParameterError(f"{name!r} has no stage for {unknown}")
         return Chain(methods, name=name)
     factory = METHODS.get(name)
+    cls = getattr(factory, "func", factory)
+    if inspect.isclass(cls) and issubclass(cls, Method) and cls is not FunctionMethod:
+        valid = cls._param_names()
+        for key in params:
+            if key not in valid:
+                raise ParameterError(f"bad parameters for method {name!r}: no parameter {key!r}{did_you_mean(key, valid)} "
+                                     f"(valid: {', '.join(valid)}; see 'mocapbench describe {name}')")
     try:
         return factory(**params)
     except TypeError as exc:
