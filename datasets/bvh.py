@@ -29,6 +29,7 @@ from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
+from mocapbench import io as _io
 from mocapbench.errors import InputError, MocapbenchError
 
 from .kinematics import affine_blocks, euler_entries, euler_to_matrix, fk_affine
@@ -697,39 +698,10 @@ def _umask() -> int:
 
 def write_atomic(path, data: Union[str, bytes], overwrite: bool = False) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename,
-    so ``path`` is either untouched or complete. Refuses to replace an existing file unless
-    ``overwrite``; raises :class:`MocapbenchError` on failure."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if path.exists() and not overwrite:
-        raise MocapbenchError(f"{path} already exists; pass overwrite=True (--force) to replace it")
-    if not folder.is_dir():
-        raise MocapbenchError(f"cannot write {path}: folder {folder} does not exist")
-    payload = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-            fh.flush()
-            os.fsync(fh.fileno())
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give what open() would
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            try:
-                os.link(tmp, path)  # fails if path appeared meanwhile: never clobber
-            except FileExistsError:
-                raise MocapbenchError(f"{path} already exists; pass overwrite=True (--force) to replace it") from None
-            except OSError:  # no hard links on this file system
-                if path.exists():
-                    raise MocapbenchError(f"{path} already exists; pass overwrite=True (--force) to replace it") from None
-                os.replace(tmp, path)
-    except OSError as exc:
-        raise MocapbenchError(f"cannot write {path}: {exc.strerror or exc}") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    so ``path`` is either untouched or complete (:func:`mocapbench.io.write_atomic`).
+    Refuses to replace an existing file unless ``overwrite``, and a folder that does not
+    exist; raises :class:`MocapbenchError` (an :class:`mocapbench.io.OutputError`) on failure."""
+    return _io.write_atomic(path, data, overwrite=overwrite, make_parents=False)
 
 
 def save(bvh: BVH, path, overwrite: bool = False, digits: int = 10) -> Path:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from mocapbench import denoise as dn
+from mocapbench import io as outio
 from mocapbench.cli import build_parser, main
 from mocapbench.datasets import bvh
 from mocapbench.datasets.bvh_dataset import body_joints
@@ -385,22 +386,20 @@ def test_a_failure_while_writing_leaves_nothing(cmu6, tmp_path, monkeypatch):
 def test_ctrl_c_after_some_outputs_removes_them(cmu6, tmp_path, monkeypatch):
     folder = tmp_path / "out"
     folder.mkdir()
-    real = bvh.write_atomic
+    real = outio._stage
     calls = []
 
-    def interrupted(path, data, overwrite=False):
+    def interrupted(path, data, *rest):
         calls.append(path)
-        if str(path).endswith(".bvh"):  # the BVH goes last: the sidecar and positions are written
+        if str(path).endswith(".bvh"):  # the BVH goes last: the sidecar and positions are staged
             raise KeyboardInterrupt
-        return real(path, data, overwrite=overwrite)
+        return real(path, data, *rest)
 
-    monkeypatch.setattr(bvh, "write_atomic", interrupted)
+    monkeypatch.setattr(outio, "_stage", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_file(cmu6, folder / "c.bvh", positions=folder / "c.npy")
     assert len(calls) == 3 and _leftovers(folder) == []
-    monkeypatch.setattr(bvh, "write_atomic", real)
     # and through the CLI: exit status 130, nothing left
-    monkeypatch.setattr(bvh, "write_atomic", interrupted)
     assert main(["denoise", str(cmu6.noisy_path), "-m", "identity", "-o", str(folder / "c.bvh"), "-q"]) == 130
     assert _leftovers(folder) == []
 

@@ -53,10 +53,10 @@ its own figures. Against the clean clip (root-relative joint error) the noisy fi
 53.1 mm on the entries it observes, the written ``linear-fill+ik`` file by 29.1 mm,
 ``kalman`` 32.7 mm, ``butterworth`` 26.4 mm, over all entries.
 
-Outputs are written through a temporary file and a rename
-(:func:`mocapbench.datasets.bvh.write_atomic`): an output is complete or absent, and when
-one of a run's outputs fails (an error, Ctrl-C) the others it already wrote are removed. An
-existing output is replaced only with ``force``, the input never.
+Outputs are written all or nothing (:func:`mocapbench.io.write_all`): each through a
+temporary file and a rename, so an output is complete or absent, and when one of a run's
+outputs fails (an error, Ctrl-C) the new ones are removed and every replaced one restored.
+An existing output is replaced only with ``force``, the input never.
 """
 
 from __future__ import annotations
@@ -70,6 +70,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from mocapbench import io as outio
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.bvh_dataset import (
     body_joints, clip_from_bvh, detect_scale, reference_joint, units_to_scale,
@@ -585,9 +586,10 @@ def _same_file(a: Path, b: Path) -> bool:
 
 def write_outputs(files: Dict[Path, Union[str, bytes]], *, force: bool = False,
                   protect: Sequence[Path] = ()) -> List[Path]:
-    """Write every ``{path: data}`` atomically; all or none. Refuses a path among ``protect``
-    (the inputs) always and an existing one without ``force``, before writing anything; when
-    a write fails (or is interrupted) the files this call already wrote are removed."""
+    """Write every ``{path: data}`` atomically; all or none (:func:`mocapbench.io.write_all`).
+    Refuses a path among ``protect`` (the inputs) always and an existing one without
+    ``force``, before writing anything; when a write fails (or is interrupted) every file
+    replaced is restored and every new one removed."""
     paths = [Path(p) for p in files]
     for p in paths:
         for q in protect:
@@ -595,19 +597,7 @@ def write_outputs(files: Dict[Path, Union[str, bytes]], *, force: bool = False,
                 raise MocapbenchError(f"{p} is an input; it is never overwritten")
         if p.exists() and not force:
             raise MocapbenchError(f"{p} already exists; pass --force to replace it")
-    written: List[Path] = []
-    try:
-        for p in paths:
-            bvhfile.write_atomic(p, files[p], overwrite=force)
-            written.append(p)
-    except BaseException:
-        for p in written:
-            try:
-                p.unlink()
-            except OSError:
-                pass
-        raise
-    return written
+    return outio.write_all({p: files[p] for p in paths}, overwrite=force)
 
 
 def _missing_summary(masks: Dict[str, Any]) -> Dict[str, Any]:

@@ -53,6 +53,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from mocapbench import io as outio
 from mocapbench.errors import InputError, MocapbenchError
 
 __all__ = [
@@ -338,8 +339,6 @@ def write_viewer(paths: Sequence, output, overlay: bool = False, missing: Option
     """Build the page for the BVH files ``paths`` and write it to ``output`` (through a
     temporary file and a rename; an existing file only with ``force``). ``missing``: one
     ``.npy`` path per clip, in clip order, ``None`` or ``"-"`` for a clip without one."""
-    from mocapbench.datasets.bvh import write_atomic
-
     paths = [Path(p) for p in paths]
     output = Path(output)
     if not paths:
@@ -353,8 +352,5 @@ def write_viewer(paths: Sequence, output, overlay: bool = False, missing: Option
     masks = [None if m in (None, "-") else m for m in (missing or [None] * len(paths))]
     clips = [load_clip(p, units=units, missing=m, label=n) for p, m, n in zip(paths, masks, names)]
     page = build_html(clips, overlay=overlay, title=title)
-    try:
-        write_atomic(output, page, overwrite=force)
-    except MocapbenchError as exc:
-        raise MocapbenchError(str(exc).replace("overwrite=True (--force)", "--force")) from None
+    outio.write_atomic(output, page, overwrite=force)
     return output, clips

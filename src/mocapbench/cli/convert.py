@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mocapbench import io as outio
 from mocapbench.errors import MocapbenchError
 
 FORMATS = (".npy", ".csv")
@@ -47,7 +48,7 @@ def run(args) -> int:
     b = bvh.load(args.input)
     positions = b.positions(end_sites=args.end_sites)
     data = npy_bytes(positions) if suffix == ".npy" else csv_text(positions, b.position_names(args.end_sites))
-    bvh.write_atomic(out, data, overwrite=args.force)
+    outio.write_atomic(out, data, overwrite=args.force)
     if not args.quiet:
         print(f"{out}: {positions.shape[0]} frames x {positions.shape[1]} joints (file units)")
     return 0
