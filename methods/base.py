@@ -22,7 +22,7 @@ from typing import Any, Callable, ClassVar, Dict, List, Optional, Sequence
 import numpy as np
 
 from mocapbench.errors import ParameterError
-from mocapbench.registry import Registry, RegistryError, did_you_mean, did_you_mean
+from mocapbench.registry import Registry, RegistryError, did_you_mean
 
 METHODS: Registry = Registry("method", entry_point_group="mocapbench.methods")
 

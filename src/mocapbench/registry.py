@@ -8,6 +8,7 @@ is not this repo can register a method with no change here.
 
 from __future__ import annotations
 
+import difflib
 import fnmatch
 from importlib import metadata
 from typing import Any, Callable, Dict, Generic, Iterable, List, Optional, TypeVar
@@ -69,11 +70,22 @@ class Registry(Generic[T]):
         try:
             return self._items[name]
         except KeyError:
-            close = fnmatch.filter(self._items, f"*{name}*")
-            hint = f"; did you mean {', '.join(sorted(close))}?" if close else ""
+            hint = self._suggest(name)
             raise RegistryError(
                 f"unknown {self.kind} {name!r}{hint} (known: {', '.join(sorted(self._items)) or 'none'})"
             ) from None
+
+    def suggestions(self, name: str, n: int = 3) -> List[str]:
+        """Known names that look like ``name``: the spelling-closest ones (difflib) first,
+        then those containing it."""
+        self._load()
+        close = difflib.get_close_matches(name, list(self._items), n=n, cutoff=0.6)
+        holding = sorted(fnmatch.filter(self._items, f"*{name}*")) if name else []
+        return close + [h for h in holding if h not in close]
+
+    def _suggest(self, name: str) -> str:
+        close = self.suggestions(name)
+        return f"; did you mean {', '.join(close)}?" if close else ""
 
     def meta(self, name: str) -> Dict[str, Any]:
         self.get(name)
@@ -102,6 +114,12 @@ class Registry(Generic[T]):
     def __len__(self) -> int:
         self._load()
         return len(self._items)
+
+
+def did_you_mean(name: str, candidates: Iterable[str]) -> str:
+    """``"; did you mean X?"`` for the candidate spelled closest to ``name`` (difflib), or ``""``."""
+    close = difflib.get_close_matches(name, list(candidates), n=2, cutoff=0.6)
+    return f"; did you mean {' or '.join(close)}?" if close else ""
 
 
 def _entry_points(group: Optional[str]):
