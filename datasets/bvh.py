@@ -336,7 +336,11 @@ def _n_lines(text: str) -> int:
 
 
 def load(path) -> BVH:
-    """Parse the BVH file at ``path``."""
+    """Parse the BVH file at ``path``; another suffix (``.c3d``, ``.fbx``, ...) is refused."""
+    suffix = Path(path).suffix.lower()
+    if suffix != ".bvh":
+        raise BVHError(f"only BVH is read, not {suffix or 'a file without suffix'}; convert it to .bvh first "
+                       "(Blender, MotionBuilder and most capture software export BVH)", path=str(path))
     return loads(_read_text(path), path=str(path))
 
 

@@ -67,6 +67,7 @@ from typing import Any, Callable, Dict, Optional, Sequence
 import numpy as np
 
 from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.hints import joint_difference
 
 from .base import Method, register_method
 
@@ -353,11 +354,12 @@ class GRUMethod(Method):
         rec = self.meta_["skeleton"]
         source = self.checkpoint or "the training data"
         if skeleton.fingerprint() != rec["fingerprint"]:
+            what = joint_difference(rec["names"], rec["parents"], skeleton.names, skeleton.parents,
+                                    "the model", "the clip") or "same joints, other bone lengths"
             raise MocapbenchError(
-                f"{source}: trained on skeleton {rec['fingerprint']} ({rec['n_joints']} joints: "
-                f"{', '.join(rec['names'][:4])}, ...), asked to denoise skeleton {skeleton.fingerprint()} "
-                f"({skeleton.n_joints} joints: {', '.join(skeleton.names[:4])}, ...); a GRU model only "
-                f"serves the skeleton it was trained on")
+                f"{source}: trained on skeleton {rec['fingerprint']} ({rec['n_joints']} joints), asked to "
+                f"denoise skeleton {skeleton.fingerprint()} ({skeleton.n_joints} joints): {what}; a GRU "
+                f"model only serves the skeleton it was trained on")
         if fps is not None and abs(float(fps) - self.meta_["fps"]) > 1e-3 * self.meta_["fps"]:
             raise MocapbenchError(f"{source}: trained at {self.meta_['fps']:g} fps, asked to denoise {fps:g} fps")
 

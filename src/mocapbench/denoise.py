@@ -285,12 +285,9 @@ def _fitted_values(method) -> Dict[str, Any]:
 def _body_topology_error(capture_skeleton, data_skeleton, data_name: str) -> Optional[str]:
     if capture_skeleton.same_topology(data_skeleton):
         return None
-    a, b = data_skeleton, capture_skeleton
-    if a.n_joints != b.n_joints:
-        what = f"{b.n_joints} body joints, the data set {a.n_joints}"
-    else:
-        j = next((i for i in range(a.n_joints) if a.names[i] != b.names[i] or a.parents[i] != b.parents[i]), 0)
-        what = f"body joint {j} is {b.names[j]!r}, the data set's is {a.names[j]!r}"
+    from mocapbench.hints import skeleton_difference
+
+    what = skeleton_difference(data_skeleton, capture_skeleton, "the data set", "the capture")
     return (f"the capture's skeleton does not match data set {data_name!r}'s ({what}); a method fitted on "
             f"a data set serves its skeleton only")
 

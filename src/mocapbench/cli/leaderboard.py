@@ -82,6 +82,9 @@ def run_check(args) -> int:
         _write_text(baseline_path, json.dumps(gate.baseline_of(results), indent=1) + "\n", force=True)
         print(f"baseline {baseline_path} updated from {args.results}")
         return 0
+    if not baseline_path.exists():
+        raise MocapbenchError(f"no baseline {baseline_path}; write one from these results with "
+                              f"'mocapbench check {args.results} --baseline {baseline_path} --update'")
     rows, failed = gate.compare(results, gate.load_results(baseline_path), rtol=args.rtol, atol=args.atol,
                                 two_sided=args.two_sided)
     print(gate.format_rows(rows, only_moved=not args.all))
