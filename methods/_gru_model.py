@@ -16,7 +16,7 @@ Variants (constructor flags):
   observation judged clean (p -> 0) passes through untouched. An unobserved joint is
   corrupted by definition (p = 1), and its observation is taken as the training mean.
 
-Imports torch: only load it from inside fit/denoise.
+Imports torch (the ``learned`` extra): only load it from inside fit/denoise.
 """
 
 from __future__ import annotations
@@ -24,8 +24,11 @@ from __future__ import annotations
 from typing import Optional, Tuple
 
 import numpy as np
-import torch
-from torch import nn
+
+from mocapbench._optional import require
+
+torch = require("torch", extra="learned", purpose="the learned methods")
+nn = torch.nn
 
 
 class GRUDenoiser(nn.Module):
@@ -66,6 +69,11 @@ class GRUDenoiser(nn.Module):
         p = torch.where(mask, torch.sigmoid(logits), torch.ones((), dtype=logits.dtype, device=logits.device))
         base = torch.where(observed, x, self.mean.reshape(j, 3))
         return base + p.unsqueeze(-1) * correction.reshape(b, t, j, 3), logits, h
+
+    def whole_clip(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The estimate of whole clips (B, T, J, 3), as ``denoise`` serves them: one run
+        from a zero hidden state."""
+        return self(x, mask)[0]
 
 
 class Stream:

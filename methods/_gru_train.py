@@ -21,7 +21,7 @@ ends with the same weights as an uninterrupted one.
 Validation clips are corrupted once, up front, from their own seed and never touch that
 generator; the validation loss is eq. 4 over whole clips, as ``denoise`` serves them.
 
-Imports torch: only load it from inside fit.
+Imports torch (the ``learned`` extra): only load it from inside fit.
 """
 
 from __future__ import annotations
@@ -36,11 +36,13 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 
+from mocapbench._optional import require
 from mocapbench.errors import MocapbenchError
 from mocapbench.noise import NoisySample, sample_rng
+
+torch = require("torch", extra="learned", purpose="the learned methods")
+F = torch.nn.functional
 
 
 @dataclass
@@ -54,10 +56,10 @@ class TrainConfig:
     lr_step: int
     window: int
     clip_grad: Optional[float]
-    bce_weight: float
-    corrupt_tol: float
     val_every: int
     checkpoint_every: int
+    bce_weight: float = 0.0  # the gated GRU's; a network without a gate ignores it
+    corrupt_tol: float = 0.0
     stateful: bool = False
     h0_std: float = 0.0
     vel_weight: float = 0.0
@@ -251,6 +253,8 @@ def loss_of(net, clean, noisy, mask, labels, bce_weight: float, h0: Optional[tor
     """(loss, final hidden state) of one batch of windows started from hidden state ``h0``:
     eq. 4, plus ``vel_weight`` times :func:`velocity_loss`, plus the gate's BCE."""
     estimate, logits, h = net(noisy, mask, h0)
+    if estimate.shape[1] != clean.shape[1]:  # a network that estimates its window's last frames only
+        clean = clean[:, clean.shape[1] - estimate.shape[1]:]
     loss = eq4_loss(estimate, clean)
     if vel_weight:
         loss = loss + vel_weight * velocity_loss(estimate, clean)
@@ -295,7 +299,8 @@ def validation_loss(net, val_set: List[tuple]) -> Optional[float]:
     if not val_set:
         return None
     net.eval()
-    total = sum(float(eq4_loss(net(noisy, mask)[0], clean)) * clean.shape[1] for clean, noisy, mask, _ in val_set)
+    total = sum(float(eq4_loss(net.whole_clip(noisy, mask), clean)) * clean.shape[1]
+                for clean, noisy, mask, _ in val_set)
     net.train()
     return total / sum(v[0].shape[1] for v in val_set)
 

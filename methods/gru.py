@@ -53,7 +53,9 @@ skeleton it was trained on and refuses any other. Inference runs on a whole clip
 (:meth:`denoise`) or frame by frame with the hidden state carried (:meth:`stream`); the two
 agree.
 
-Torch is imported lazily, inside fit/denoise/stream, so that listing methods never loads it.
+Torch is an optional dependency (the ``learned`` extra): it is imported lazily, through
+:func:`mocapbench._optional.require`, inside fit/denoise/stream, so that listing and creating
+the methods never loads it, and without it they fail with one line naming the extra.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ from typing import Any, Callable, Dict, Optional, Sequence
 
 import numpy as np
 
+from mocapbench._optional import require
 from mocapbench.errors import InputError, MocapbenchError
 from mocapbench.hints import joint_difference
 
@@ -80,10 +83,28 @@ LATER = {"stateful": False, "h0_std": 0.0, "vel_weight": 0.0}
 RUNTIME = ("val_every", "checkpoint_every", "device", "checkpoint", "progress")
 
 
+def _torch():
+    return require("torch", extra="learned", purpose="the learned methods")
+
+
 class GRUMethod(Method):
-    """GRU denoiser; see the module docstring. Fitted state: ``net_`` and ``meta_``."""
+    """GRU denoiser; see the module docstring. Fitted state: ``net_`` and ``meta_``.
+
+    The class attributes below are what another learned family (a subclass with its own
+    network) changes: its architecture parameters, its name in words, its paper budget.
+    """
 
     needs_fit = True
+    trainable = True
+    #: the optional-dependency extra that installs what this method needs (torch)
+    extra = "learned"
+    family = "gru"
+    #: parameters that decide the network's shape: a checkpoint's values win on loading
+    architecture_keys = ARCHITECTURE
+    #: the published training budget in iterations (None: none to compare with)
+    paper_iterations: Optional[int] = PAPER_ITERATIONS
+    #: the noise ``fit`` and ``mocapbench train`` corrupt training windows with by default
+    default_noise = "paper"
 
     def __init__(self, layers: int = 1, hidden: int = 512, *, bidirectional: bool = False,
                  gated: bool = False, mask_input: bool = False, iterations: int = 60_000,
@@ -137,14 +158,14 @@ class GRUMethod(Method):
         if bad:
             raise InputError(f"{type(self).__name__}: bad value for {', '.join(bad)} in {self.get_params()}")
 
-    def identity(self, train: Sequence, validation: Sequence = (), *, noise: Any = "paper",
+    def identity(self, train: Sequence, validation: Sequence = (), *, noise: Any = None,
                  seed: int = 0, dataset: Optional[str] = None) -> Dict[str, Any]:
         """What a checkpoint was trained from, and its two hashes: ``config_hash`` (everything
         that decides the final weights: configuration, noise, seed, data set and split) and
         ``resume_hash`` (the same but the iteration budget, which a resumed run may raise)."""
         from mocapbench.noise import create_noise
 
-        model = create_noise(noise)
+        model = create_noise(self.training_noise(noise))
         params = self.get_params()
         training = {k: v for k, v in params.items() if k not in RUNTIME + ("iterations", "seed")
                     and not (k in LATER and v == LATER[k])}
@@ -163,12 +184,16 @@ class GRUMethod(Method):
         return int(self.seed if self.seed is not None else seed)
 
     # -- training --------------------------------------------------------------
-    def fit(self, train, validation=(), *, noise="paper", seed=0):
+    def training_noise(self, noise: Any = None) -> Any:
+        """``noise``, or this method's default training noise when it is None."""
+        return self.default_noise if noise is None else noise
+
+    def fit(self, train, validation=(), *, noise=None, seed=0):
         if self.checkpoint:
             return self.load(self.checkpoint)
         return self.train_model(train, validation, noise=noise, seed=seed)
 
-    def train_model(self, train: Sequence, validation: Sequence = (), *, noise: Any = "paper",
+    def train_model(self, train: Sequence, validation: Sequence = (), *, noise: Any = None,
                     seed: int = 0, out=None, resume: bool = False, dataset: Optional[str] = None,
                     on_step: Optional[Callable[[int], None]] = None) -> "GRUMethod":
         """Train (or, with ``resume`` and an existing ``out``, continue) and keep the result.
@@ -176,7 +201,7 @@ class GRUMethod(Method):
         ``out`` is written every ``checkpoint_every`` iterations, at the end, and when the run
         is interrupted (KeyboardInterrupt); ``dataset`` names the data in the checkpoint.
         """
-        import torch
+        torch = _torch()
 
         from . import _checkpoint as ck
         from . import _gru_train as tr
@@ -184,7 +209,7 @@ class GRUMethod(Method):
         self._validate()
         train, validation = list(train), list(validation)
         if not train:
-            raise MocapbenchError("GRU training needs at least one training clip")
+            raise MocapbenchError(f"{type(self).__name__} training needs at least one training clip")
         skeleton, fps = train[0].skeleton, float(train[0].fps)
         for clip in train + validation:
             if not clip.skeleton.same_topology(skeleton) or abs(clip.fps - fps) > 1e-6 * fps:
@@ -192,19 +217,20 @@ class GRUMethod(Method):
                                       f"{train[0].name!r}: one model serves one skeleton at one fps")
         from mocapbench.noise import create_noise
 
-        noise_model = create_noise(noise)
+        noise_model = create_noise(self.training_noise(noise))
         ident = self.identity(train, validation, noise=noise_model, seed=seed, dataset=dataset)
         device = tr.resolve_device(self.device)
         net = self._build(skeleton.n_joints, ident["seed"])
-        net.set_normalisation(*tr.normalisation(train, self.std_floor))
+        net.set_normalisation(*self._normalisation(train))
         net.to(device)
         optimizer = torch.optim.Adam(net.parameters(), lr=self.lr)
         rng = np.random.default_rng([ident["seed"], 0x6752])
-        sampler = (tr.ClipSampler if self.stateful else tr.WindowSampler)(train, self.window)
+        sampler = self._sampler(train)
         state = tr.TrainState()
         if resume and out is not None and Path(out).exists():
             state = self._restore(out, ident, net, optimizer, rng, sampler)
-        cfg = tr.TrainConfig(**{k: getattr(self, k) for k in tr.TrainConfig.__dataclass_fields__})
+        params = self.get_params()
+        cfg = tr.TrainConfig(**{k: params[k] for k in tr.TrainConfig.__dataclass_fields__ if k in params})
         base = {"skeleton": _skeleton_record(skeleton), "fps": fps, "device": str(device),
                 "device_name": tr.device_name(device),
                 "normalisation": {"source": "training clips", "frames": int(sum(c.n_frames for c in train)),
@@ -214,17 +240,33 @@ class GRUMethod(Method):
             carried = {"hidden": st.hidden} if st.hidden is not None else None
             ck.save_checkpoint(out, self._meta(base, st), net.state_dict(), optimizer.state_dict(), carried)
 
-        val_set = tr.validation_set(validation, noise_model, ident["seed"], device, self.corrupt_tol)
+        val_set = tr.validation_set(validation, noise_model, ident["seed"], device, cfg.corrupt_tol)
         state = tr.train_loop(net, optimizer, cfg, sampler, noise_model,
                               skeleton, fps, rng, state, val_set, device,
                               save=save if out is not None else None, progress=bool(self.progress),
-                              desc=f"gru {_describe(vars(self))}", on_step=on_step)
+                              desc=f"{self.family} {self.describe(vars(self))}", on_step=on_step)
         self.net_ = net.eval()
         self.meta_ = self._meta(base, state)
         return self
 
+    def _normalisation(self, train):
+        """The (mean, scale) pair the network's inputs are normalised by."""
+        from . import _gru_train as tr
+
+        return tr.normalisation(train, self.std_floor)
+
+    def _sampler(self, train):
+        from . import _gru_train as tr
+
+        return (tr.ClipSampler if self.stateful else tr.WindowSampler)(train, self.window)
+
+    @staticmethod
+    def describe(arch: Dict[str, Any]) -> str:
+        """The network of an architecture record in words (\"bidirectional 1x256 (gated)\")."""
+        return _describe(arch)
+
     def _build(self, n_joints: int, seed: int):
-        import torch
+        torch = _torch()
 
         from ._gru_model import GRUDenoiser
 
@@ -234,12 +276,12 @@ class GRUMethod(Method):
                                gated=self.gated, mask_input=self.mask_input)
 
     def _meta(self, base: Dict[str, Any], state) -> Dict[str, Any]:
-        import torch
+        torch = _torch()
 
         params = {k: (str(v) if isinstance(v, Path) else v) for k, v in self.get_params().items()}
-        return {**base, "method": f"{__name__}.{type(self).__name__}", "params": params,
+        return {**base, "method": f"{type(self).__module__}.{type(self).__name__}", "params": params,
                 "architecture": {"n_joints": base["skeleton"]["n_joints"],
-                                 **{k: getattr(self, k) for k in ARCHITECTURE}},
+                                 **{k: getattr(self, k) for k in self.architecture_keys}},
                 "training": {"iterations_done": state.iteration, "iterations": self.iterations,
                              "complete": state.iteration >= self.iterations,
                              "wall_time_s": round(state.wall_time_s, 3), "history": state.history,
@@ -289,7 +331,7 @@ class GRUMethod(Method):
         noise = noise_label(meta.get("noise"))
         info = {
             "iterations_done": done,
-            "paper_iterations": PAPER_ITERATIONS,
+            "paper_iterations": self.paper_iterations,
             "batch": params.get("batch"),
             "window": params.get("window"),
             "stateful": bool(params.get("stateful", False)),
@@ -306,7 +348,8 @@ class GRUMethod(Method):
                               if h.get("val_loss") is not None), None),
             "checkpoint": str(self.checkpoint) if self.checkpoint else None,
         }
-        info["note"] = None if done >= PAPER_ITERATIONS else _budget_note(info)
+        paper = self.paper_iterations
+        info["note"] = None if paper is not None and done >= paper else _budget_note(info)
         return info
 
     # -- checkpoints ------------------------------------------------------------
@@ -318,18 +361,25 @@ class GRUMethod(Method):
         return ck.save_checkpoint(path, self.meta_, net.state_dict())
 
     def load(self, path) -> "GRUMethod":
-        """Take weights from a checkpoint whose architecture is this method's."""
+        """Take weights from a checkpoint of this method's class. The checkpoint's architecture
+        (``architecture_keys``: the parameters the weights only fit) replaces this method's;
+        :func:`mocapbench.methods._checkpoint.resolve_checkpoint` is where parameters a user
+        set explicitly are checked against it."""
         from . import _checkpoint as ck
 
         payload = ck.load_checkpoint(path)
         meta = payload["meta"]
+        mine = f"{type(self).__module__}.{type(self).__name__}"
+        theirs = meta.get("method", mine)
+        if theirs != mine:
+            raise MocapbenchError(f"{path} holds a {theirs.rsplit('.', 1)[-1]} model, not a "
+                                  f"{type(self).__name__}: load it with a method of its family")
         arch = meta.get("architecture", {})
-        mine = {k: getattr(self, k) for k in ARCHITECTURE}
-        if {k: arch.get(k) for k in ARCHITECTURE} != mine:
-            fix = " ".join(f"{k}={arch.get(k)}" for k in ARCHITECTURE if arch.get(k) != mine[k])
-            raise MocapbenchError(f"{path} holds a {_describe(arch)} network, but this method is "
-                                  f"{_describe(mine)}; set the parameters {fix} (or load it with "
-                                  f"mocapbench.methods.gru.from_checkpoint)")
+        lacking = [k for k in self.architecture_keys if k not in arch]
+        if lacking:
+            raise MocapbenchError(f"{path}: the checkpoint records no {', '.join(lacking)} of its network")
+        for key in self.architecture_keys:
+            setattr(self, key, arch[key])
         net = self._build(int(arch["n_joints"]), 0)
         try:
             net.load_state_dict(payload["model"])
@@ -364,8 +414,7 @@ class GRUMethod(Method):
             raise MocapbenchError(f"{source}: trained at {self.meta_['fps']:g} fps, asked to denoise {fps:g} fps")
 
     def denoise(self, noisy, mask, skeleton, fps):
-        import torch
-
+        torch = _torch()
         net = self._fitted()
         self._check_skeleton(skeleton, fps)
         noisy, mask = np.asarray(noisy), np.asarray(mask, dtype=bool)
@@ -397,13 +446,14 @@ class GRUMethod(Method):
 
 
 def from_checkpoint(path, **overrides) -> GRUMethod:
-    """The method a checkpoint was trained as (its recorded parameters), loaded from it;
-    ``overrides`` set runtime parameters such as ``device``."""
+    """The method a checkpoint was trained as (its registered class, with its recorded
+    parameters), loaded from it; ``overrides`` set runtime parameters such as ``device``."""
     from . import _checkpoint as ck
 
     meta = ck.load_checkpoint(path)["meta"]
-    params = {k: v for k, v in meta.get("params", {}).items() if k in GRUMethod._param_names()}
-    return GRUMethod(**{**params, **overrides, "checkpoint": str(path)}).load(path)
+    cls = ck.checkpoint_class(path, meta)
+    params = {k: v for k, v in meta.get("params", {}).items() if k in cls._param_names()}
+    return cls(**{**params, **overrides, "checkpoint": str(path)}).load(path)
 
 
 def _hash(obj) -> str:
@@ -457,7 +507,8 @@ def _duration(seconds: Optional[float]) -> str:
 def _budget_note(info: Dict[str, Any]) -> str:
     """One line: iterations against the paper's, schedule, device, wall time, noise."""
     done, step = info["iterations_done"], info.get("lr_step")
-    parts = [f"{done:,} of the paper's {PAPER_ITERATIONS:,} iterations"]
+    paper = info.get("paper_iterations", PAPER_ITERATIONS)
+    parts = [f"{done:,} of the paper's {paper:,} iterations" if paper else f"{done:,} iterations"]
     if step and done and step * 10 == done:
         parts[0] += " (lr schedule compressed to match)"
     elif step and step != 6_000:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
+
+torch = pytest.importorskip("torch", reason="the learned methods need the 'learned' extra")
 
 from mocapbench.datasets.registry import DATASETS, Dataset
 from mocapbench.datasets.skeleton import Skeleton
@@ -208,11 +209,15 @@ def test_checkpoint_round_trip(tmp_path):
     assert t["wall_time_s"] > 0 and meta["skeleton"]["fingerprint"] == toy_skeleton().fingerprint()
     assert meta["data"]["dataset"] == "toy" and meta["data"]["train"] == ["train0", "train1", "train2"]
     np.testing.assert_allclose(loaded.net_.mean.numpy(), tr.normalisation(TRAIN, 0.01)[0], rtol=1e-6)
-    # The checkpoint parameter loads instead of training; another architecture is refused.
+    # The checkpoint parameter loads instead of training; the checkpoint's architecture wins
+    # over the method's registered one.
     same = tiny("gru-gated-1x256", checkpoint=str(out)).fit([], noise="paper")
     assert same_weights(weights(same), weights(m))
-    with pytest.raises(MocapbenchError, match="holds a 1x8 .*gated.* network, but this method is 1x512"):
-        create_method("gru-1x512", checkpoint=str(out)).fit(TRAIN)
+    other = create_method("gru-1x512", checkpoint=str(out)).fit(TRAIN)
+    assert (other.hidden, other.gated, other.mask_input) == (8, True, True)
+    assert same_weights(weights(other), weights(m))
+    with pytest.raises(MocapbenchError, match="holds a GRUMethod model, not a SmoothNetMethod"):
+        create_method("smoothnet-8", checkpoint=str(out)).fit(TRAIN)
 
 
 def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import sys
 
 KINDS = {
     "methods": ("mocapbench.methods", "METHODS"),
@@ -17,15 +18,30 @@ def registry_for(kind: str):
     return getattr(importlib.import_module(module), attr)
 
 
+def _tag(meta) -> str:
+    """``[causal]``/``[offline]`` for a method, ``[unit]`` for a metric."""
+    tag = [("causal" if meta["causal"] else "offline")] if "causal" in meta else []
+    tag += [meta["unit"]] if meta.get("unit") else []
+    return f"[{', '.join(tag)}]" if tag else ""
+
+
 def run(args) -> int:
+    from mocapbench.describe import one_liner
+
     reg = registry_for(args.kind)
     names = reg.list(args.patterns or None)
+    width = max((len(n) for n in names), default=0)
+    tags = {n: _tag(reg.meta(n)) for n in names} if args.verbose else {}
+    tag_width = max((len(t) for t in tags.values()), default=0)
     for name in names:
-        meta = reg.meta(name)
-        tags = []
-        if "causal" in meta:
-            tags.append("causal" if meta["causal"] else "offline")
-        print(name + (f"  [{', '.join(tags)}]" if tags and args.verbose else ""))
+        if not args.verbose:
+            print(name)
+            continue
+        print(f"{name:<{width}}  {tags[name]:<{tag_width}}  {one_liner(args.kind, name)}".rstrip())
+    if not names and args.patterns:
+        hint = reg.suggestions(args.patterns[0])
+        print(f"no {args.kind} match {' '.join(args.patterns)}" + (f"; did you mean {', '.join(hint)}?" if hint else ""),
+              file=sys.stderr)
     return 0 if names else 1
 
 
@@ -34,5 +50,6 @@ def register(sub) -> None:
                        description="List what is registered; patterns are shell wildcards ('gru-*').")
     p.add_argument("kind", choices=sorted(KINDS))
     p.add_argument("patterns", nargs="*", help="wildcard patterns (default: all)")
-    p.add_argument("-v", "--verbose", action="store_true", help="show causal/offline tags")
+    p.add_argument("-v", "--verbose", action="store_true", help="show causal/offline (or the unit) and a one-line description; "
+                   "'mocapbench describe NAME' tells more")
     p.set_defaults(func=run)
