@@ -176,7 +176,7 @@ def describe(kind: str, name: str) -> Dict[str, Any]:
     elif kind == "datasets":
         info["units"] = "clips in metres, Y up"
     # A module holds several entries, so its citations are an entry's only where it defers to it.
-    defers = "see the module docstring" in doc
+    defers = "see the module docstring" in summary(doc)
     if defers:
         info["summary"] = summary(module_doc)
     info["references"] = references(doc, module_doc if defers else "")
@@ -210,7 +210,7 @@ def one_liner(kind: str, name: str) -> str:
         return one_line(meta["doc"])
     target, _ = _target(reg.get(name))
     doc = inspect.getdoc(target) or ""
-    if "see the module docstring" in doc:
+    if "see the module docstring" in summary(doc):
         doc = inspect.getdoc(inspect.getmodule(target)) or doc
     return one_line(doc)
 
