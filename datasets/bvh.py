@@ -669,19 +669,27 @@ def dumps(bvh: BVH, digits: int = 10) -> str:
     off = lambda o: " ".join(_fmt(float(v), digits) for v in o)  # noqa: E731
     out = ["HIERARCHY"]
 
-    def write_joint(j: int, depth: int):
-        ind = "\t" * depth
+    # Depth first with an explicit stack (a 10,000-joint chain is as fine as a body): an int
+    # opens joint j, a str is a finished piece of text (a joint's End Sites and its '}').
+    stack: List[Union[int, str]] = [0]
+    depth = {0: 0}
+    while stack:
+        item = stack.pop()
+        if isinstance(item, str):
+            out.append(item)
+            continue
+        j = item
+        ind = "\t" * depth[j]
         out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {sk.names[j]}")
         out.append(f"{ind}{{")
         out.append(f"{ind}\tOFFSET {off(sk.offsets[j])}")
         out.append(f"{ind}\tCHANNELS {len(sk.channels[j])}" + "".join(" " + c for c in sk.channels[j]))
-        for c in children[j]:
-            write_joint(c, depth + 1)
-        for o in sites.get(j, []):
-            out.extend([f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {off(o)}", f"{ind}\t}}"])
-        out.append(f"{ind}}}")
-
-    write_joint(0, 0)
+        tail = "\n".join([f"{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {off(o)}\n{ind}\t}}"
+                          for o in sites.get(j, [])] + [f"{ind}}}"])
+        stack.append(tail)
+        for c in reversed(children[j]):
+            depth[c] = depth[j] + 1
+            stack.append(c)
     out += ["MOTION", f"Frames: {bvh.n_frames}", f"Frame Time: {_fmt(bvh.frame_time, digits)}"]
     head = "\n".join(out) + "\n"
     T, C = bvh.motion.shape

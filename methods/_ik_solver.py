@@ -12,14 +12,19 @@ the identity). Bone lengths are therefore always exactly the canonical ``|offset
 Solver. Per frame the unknowns are the rotations of the joints that have children (the
 "solvable" joints, ``S`` of them, ``3 S`` numbers). A Levenberg-Marquardt step perturbs each
 one's global rotation by a world-frame rotation vector ``w_j`` (``R[j] <- R[j] @ exp(G[j]^T
-w_j)``), under which every strict descendant ``k`` moves by ``w_j x (x_k - x_j)``. For the
-weighted point fit ``sum_k a_k |x_k - y_k|^2`` the normal matrix ``J^T diag(a) J`` has a 3x3
-block ``(j, i)`` only where one of the two joints is an ancestor of the other, and that block
-is a closed form in weighted moments of the deeper joint's subtree (no Jacobian is formed).
-Eliminating joints deepest first (a block Cholesky on the tree) creates no fill-in, so each
-step costs a few dozen 3x3 products per frame instead of a dense ``3S x 3S`` solve.
+w_j)``), under which every strict descendant ``k`` moves by ``w_j x (x_k - x_j)``. The step
+minimises ``1/2 sum_k a_k |dx_k + r_k|^2 + 1/2 d |w|^2 - e . w`` (``r`` the residuals, ``d``
+the damping, ``e`` a prior's pull), i.e. solves ``(J^T diag(a) J + d I) w = e - J^T diag(a) r``.
 
-All frames are solved together: arrays put frames on the last axis (``(3, 3, Q, T)``), so
+That normal matrix is dense on a chain (every joint moves all joints below it), so it is never
+formed. Instead the step is the exact tree recursion of articulated-body dynamics: joint ``j``'s
+rotation drives a rigid "body" carrying ``j``'s children, whose motion is a twist ``T_j =
+(omega, v)`` (point velocities ``v + omega x x``), with ``T_j = T_parent + (w_j, x_j x w_j)``.
+Eliminating bodies deepest first leaves every subtree's optimal cost a quadratic in its parent's
+twist (a 6x6 articulated inertia and a 6-vector), so each step costs O(J) small 6x6 products
+per frame and O(J) memory, whatever the depth; ``solve_step`` is exactly the dense solve.
+
+All frames are solved together: arrays put frames on the last axis (``(6, 6, S, T)``), so
 every numpy operation runs over long contiguous rows. Frames are independent here; the
 temporal coupling lives in ``methods/ik.py`` (an exact banded solve over time per joint).
 """
@@ -27,38 +32,56 @@ temporal coupling lives in ``methods/ik.py`` (an exact banded solve over time pe
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
 from ._rotations import kabsch, log_so3, rotation_between
 
-CHUNK = 512  # frames per batch: keeps the working arrays (a few MB) in cache
+CHUNK = 512  # frames per batch on a body-sized skeleton: keeps the working arrays in cache
+CHUNK_VALUES = 512 * 32  # frames x solvable joints per batch (fewer frames on huge skeletons)
 
 
-# -- 3x3 algebra with the matrix axes first, frames (and joints) last ----------------------
+# -- small-matrix algebra with the matrix axes first, frames (and joints) last --------------
 def _mm(a, b):
-    """a @ b for (3, 3, ...) stacks."""
-    return a[:, 0:1] * b[0:1] + a[:, 1:2] * b[1:2] + a[:, 2:3] * b[2:3]
+    """a @ b for (m, k, ...) and (k, n, ...) stacks."""
+    out = a[:, 0:1] * b[0:1]
+    for k in range(1, a.shape[1]):
+        out += a[:, k:k + 1] * b[k:k + 1]
+    return out
 
 
 def _mtm(a, b):
-    """a^T @ b for (3, 3, ...) stacks."""
-    return a[0][:, None] * b[0][None] + a[1][:, None] * b[1][None] + a[2][:, None] * b[2][None]
+    """a^T @ b for (k, m, ...) and (k, n, ...) stacks."""
+    out = a[0][:, None] * b[0][None]
+    for k in range(1, a.shape[0]):
+        out += a[k][:, None] * b[k][None]
+    return out
 
 
 def _mv(a, v):
-    """a @ v for a (3, 3, ...) and v (3, ...)."""
-    return a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
+    """a @ v for a (m, k, ...) and v (k, ...)."""
+    out = a[:, 0] * v[0]
+    for k in range(1, a.shape[1]):
+        out += a[:, k] * v[k]
+    return out
 
 
 def _mtv(a, v):
-    """a^T @ v for a (3, 3, ...) and v (3, ...)."""
-    return a[0] * v[0] + a[1] * v[1] + a[2] * v[2]
+    """a^T @ v for a (k, m, ...) and v (k, ...)."""
+    out = a[0] * v[0]
+    for k in range(1, a.shape[0]):
+        out += a[k] * v[k]
+    return out
 
 
 def _cross(u, v):
-    return np.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+    """u x v over axis 0 (the other axes broadcast)."""
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    for c, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(u[a], v[b], out=out[c])
+        out[c] -= u[b] * v[a]
+    return out
 
 
 def _inv3(a):
@@ -71,39 +94,63 @@ def _inv3(a):
 
 # -- topology ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class _Level:
-    """What eliminating one depth level of solvable joints needs (see ``tree_solve``)."""
+class _Scatter:
+    """Adds values of n sources into their destinations (``index``) along the joint axis
+    (the second to last); several sources may share a destination."""
 
-    joints: np.ndarray  # (n,) solvable indices of this level's joints
-    diag: np.ndarray  # (n,) pair index of each joint's diagonal block
-    jb_joint: np.ndarray  # (m,) position in this level of j, for every (j, strict ancestor b)
-    jb_pair: np.ndarray  # (m,) pair index of block (j, b)
-    jb_anc: np.ndarray  # (m,) solvable index of b
-    jb_scatter: np.ndarray  # (nb, m) 0/1: sums (j, b) terms into b = jb_targets
-    jb_targets: np.ndarray  # (nb,) solvable indices of the ancestors touched
-    to_joint: np.ndarray  # (n, m) 0/1: sums (j, b) terms into j
-    up_left: np.ndarray  # (u,) jb index of (j, a)
-    up_right: np.ndarray  # (u,) jb index of (j, b), a at or below b
-    up_scatter: np.ndarray  # (nu, u) 0/1: sums updates into pair (a, b)
-    up_targets: np.ndarray  # (nu,) pair indices updated
+    index: np.ndarray  # (n,) destination of each source
+    order: Optional[np.ndarray]  # sources sorted by destination; None when all are distinct
+    starts: Optional[np.ndarray]  # where each destination's run starts in that order
+    targets: np.ndarray  # (u,) destinations, once each
+
+    @staticmethod
+    def of(index) -> "_Scatter":
+        index = np.asarray(index, dtype=np.int64)
+        if np.unique(index).size == index.size:
+            return _Scatter(index, None, None, index)
+        order = np.argsort(index, kind="stable")
+        ranked = index[order]
+        starts = np.flatnonzero(np.r_[True, ranked[1:] != ranked[:-1]])
+        return _Scatter(index, order, starts, ranked[starts])
+
+    def add_into(self, dest: np.ndarray, values: np.ndarray) -> None:
+        if self.order is None:
+            dest[..., self.targets, :] += values
+        else:
+            dest[..., self.targets, :] += np.add.reduceat(values[..., self.order, :], self.starts, axis=-2)
+
+
+@dataclass(frozen=True)
+class _Level:
+    """One depth level of solvable joints (see ``solve_step``)."""
+
+    joints: np.ndarray  # (n,) solvable slots of this level's joints
+    parents: np.ndarray  # (n,) solvable slot of each one's parent
+    to_parents: _Scatter  # sums this level's results into the parents' bodies
+
+
+def _groups(keys: np.ndarray, n_groups: int) -> Tuple[np.ndarray, ...]:
+    """Indices with key 0, 1, ..., n_groups - 1 (ascending within a group), in O(n log n)."""
+    order = np.argsort(keys, kind="stable")
+    bounds = np.cumsum(np.bincount(keys, minlength=n_groups))[:-1]
+    return tuple(np.split(order, bounds))
 
 
 @dataclass(frozen=True)
 class Topology:
-    """Index tables of a skeleton that the solver needs, computed once per skeleton."""
+    """Index tables of a skeleton that the solver needs, computed once per skeleton in
+    O(J log J) time and O(J) memory."""
 
     parents: np.ndarray  # (J,)
     offsets: np.ndarray  # (J, 3)
     root: int
     levels: Tuple[np.ndarray, ...]  # non-root joints grouped by depth, shallow first
     solvable: np.ndarray  # (S,) joints with children, in file (topological) order
-    sdesc: np.ndarray  # (S, J) 1.0 where joint k is a strict descendant of solvable s
-    pair_j: np.ndarray  # (Q,) solvable index of the deeper joint of an ancestor pair
-    pair_i: np.ndarray  # (Q,) solvable index of its ancestor (or itself)
-    diag_pairs: np.ndarray  # (S,) pair index of (s, s)
-    tree_levels: Tuple[_Level, ...]  # solvable joints by depth, deepest first, root excluded
-    root_slot: int  # solvable index of the root
     children: Tuple[np.ndarray, ...]  # (S,) children of each solvable joint
+    root_slot: int  # solvable index of the root
+    points: np.ndarray  # (J - 1,) the non-root joints
+    to_bodies: _Scatter  # sums per-point values into the body of each point's parent
+    body_levels: Tuple[_Level, ...]  # solvable joints by depth, deepest first, root excluded
 
     @staticmethod
     def of(skeleton) -> "Topology":
@@ -115,70 +162,35 @@ class Topology:
         for j in range(n):  # parents come before children (Skeleton checks it)
             if parents[j] >= 0:
                 depth[j] = depth[parents[j]] + 1
-        levels = tuple(np.flatnonzero(depth == d) for d in range(1, int(depth.max(initial=0)) + 1))
+        n_depths = int(depth.max(initial=0)) + 1
+        levels = _groups(depth, n_depths)[1:]
         has_child = np.zeros(n, dtype=bool)
         has_child[parents[parents >= 0]] = True
         has_child[root] = True  # the root's rotation is always a parameter (it may be unseen)
         solvable = np.flatnonzero(has_child)
-        slot = {int(j): s for s, j in enumerate(solvable)}
-        anc = np.zeros((n, n), dtype=bool)  # anc[k, j]: j is a strict ancestor of k
-        for k in range(n):
-            p = parents[k]
-            while p >= 0:
-                anc[k, p] = True
-                p = parents[p]
-        sdesc = anc[:, solvable].T.astype(np.float64)
-        # Ancestors of a solvable joint, as solvable slots, nearest first.
-        ancestors = []
-        for j in solvable:
-            chain, p = [], parents[j]
-            while p >= 0:
-                chain.append(slot[int(p)])
-                p = parents[p]
-            ancestors.append(chain)
-        pairs = {}
-        for a in range(len(solvable)):
-            for b in [a] + ancestors[a]:
-                pairs[(a, b)] = len(pairs)
-        pj = np.array([k[0] for k in pairs], dtype=np.int64)
-        pi = np.array([k[1] for k in pairs], dtype=np.int64)
+        slot = np.full(n, -1, dtype=np.int64)
+        slot[solvable] = np.arange(len(solvable))
+        points = np.flatnonzero(parents >= 0)
+        by_parent = _groups(np.where(parents >= 0, parents, n), n + 1)
+        children = tuple(by_parent[j] for j in solvable)
         sdepth = depth[solvable]
-        tree_levels = []
-        for d in range(int(sdepth.max(initial=0)), 0, -1):
-            js = np.flatnonzero(sdepth == d)
-            jb = [(pos, j, b) for pos, j in enumerate(js) for b in ancestors[j]]
-            jb_index = {(j, b): k for k, (_, j, b) in enumerate(jb)}
-            ups = [(jb_index[(j, a)], jb_index[(j, b)], pairs[(a, b)])
-                   for j in js for a in ancestors[j] for b in ancestors[j] if (a, b) in pairs]
-            jb_targets = np.unique([b for _, _, b in jb])
-            up_targets = np.unique([q for _, _, q in ups])
-            jb_scatter = np.zeros((len(jb_targets), len(jb)))
-            for k, (_, _, b) in enumerate(jb):
-                jb_scatter[np.searchsorted(jb_targets, b), k] = 1.0
-            to_joint = np.zeros((len(js), len(jb)))
-            for k, (pos, _, _) in enumerate(jb):
-                to_joint[pos, k] = 1.0
-            up_scatter = np.zeros((len(up_targets), len(ups)))
-            for k, (_, _, q) in enumerate(ups):
-                up_scatter[np.searchsorted(up_targets, q), k] = 1.0
-            tree_levels.append(_Level(
-                joints=js.astype(np.int64),
-                jb_anc=np.array([b for _, _, b in jb], dtype=np.int64),
-                diag=np.array([pairs[(j, j)] for j in js], dtype=np.int64),
-                jb_joint=np.array([pos for pos, _, _ in jb], dtype=np.int64),
-                jb_pair=np.array([pairs[(j, b)] for _, j, b in jb], dtype=np.int64),
-                jb_scatter=jb_scatter, jb_targets=jb_targets, to_joint=to_joint,
-                up_left=np.array([u[0] for u in ups], dtype=np.int64),
-                up_right=np.array([u[1] for u in ups], dtype=np.int64),
-                up_scatter=up_scatter, up_targets=up_targets))
-        children = tuple(np.flatnonzero(parents == j) for j in solvable)
-        return Topology(parents, offsets, root, levels, solvable, sdesc, pj, pi,
-                        np.array([pairs[(s, s)] for s in range(len(solvable))], dtype=np.int64),
-                        tuple(tree_levels), slot[root], children)
+        body_levels = []
+        for js in reversed(_groups(sdepth, n_depths)[1:]):
+            if js.size:
+                ps = slot[parents[solvable[js]]]
+                body_levels.append(_Level(js, ps, _Scatter.of(ps)))
+        return Topology(parents, offsets, root, levels, solvable, children, int(slot[root]),
+                        points, _Scatter.of(slot[parents[points]]), tuple(body_levels))
 
     @property
     def n_joints(self) -> int:
         return len(self.parents)
+
+    @property
+    def chunk(self) -> int:
+        """Frames per batch of ``fit_frames``: ``CHUNK``, fewer on a skeleton so large that
+        its per-frame arrays would leave the cache (results do not depend on it)."""
+        return max(1, min(CHUNK, CHUNK_VALUES // max(len(self.solvable), 1)))
 
 
 # -- kinematics -------------------------------------------------------------------------------
@@ -221,71 +233,91 @@ def analytic_init(targets: np.ndarray, weights: np.ndarray, topo: Topology) -> n
     return local
 
 
-# -- normal equations and their tree solve ----------------------------------------------------
-def normal_equations(pos: np.ndarray, weights: np.ndarray, residual: np.ndarray, topo: Topology):
-    """Blocks of ``A = J^T diag(a) J`` and ``g = J^T diag(a) r`` for the weighted point fit.
+# -- the damped Gauss-Newton step by tree recursion ------------------------------------------
+def _skew_soa(v):
+    """(3, ...) -> (3, 3, ...) with ``[v]x @ u == v x u``."""
+    z = np.zeros_like(v[0])
+    return np.stack([np.stack([z, -v[2], v[1]]), np.stack([v[2], z, -v[0]]), np.stack([-v[1], v[0], z])])
 
-    pos, residual: (3, J, T); weights: (J, T). Returns ``blocks`` (3, 3, Q, T), block ``q``
-    being ``A[pair_j[q], pair_i[q]]`` (the deeper joint's rows), and ``g`` (3, S, T).
+
+def body_inertias(pos, weights, residual, topo: Topology):
+    """Spatial inertia ``I`` (6, 6, S, T) and force ``f`` (6, S, T) of each body's points.
+
+    Body ``s`` (solvable joint ``j``) carries ``j``'s children ``k``; a twist ``(omega, v)``
+    moves such a point by ``E_k T = v - x_k x omega``, so ``I = sum_k a_k E_k^T E_k =
+    [[tr(M2) I - M2, [M1]x], [-[M1]x, M0 I]]`` with the weighted moments ``M0 = sum a_k``,
+    ``M1 = sum a_k x_k``, ``M2 = sum a_k x_k x_k^T``, and ``f = sum_k a_k E_k^T r_k =
+    (sum a_k x_k x r_k, sum a_k r_k)``. pos, residual: (3, J, T); weights: (J, T).
     """
-    s = topo.solvable
-    wx = weights * pos
-    wr = weights * residual
-    feats = np.concatenate([weights[None], wx, (pos[:, None] * wx[None]).reshape(9, *pos.shape[1:]),
-                            wr, _cross(pos, wr)])  # (19, J, T)
-    sums = np.matmul(topo.sdesc, feats)  # (19, S, T): sums over each joint's strict descendants
-    w0, s1, s2 = sums[0], sums[1:4], sums[4:13].reshape(3, 3, *sums.shape[1:])
-    sr, sxr = sums[13:16], sums[16:19]
-    xs = pos[:, s]  # (3, S, T)
-    # For a pair (j deeper, i): M = sum_k a_k (x_k - x_i)(x_k - x_j)^T = C_j - x_i u_j^T with
-    # C_j = S2_j - S1_j x_j^T and u_j = S1_j - W0_j x_j; the block is trace(M) I - M.
-    c = s2 - s1[:, None] * xs[None]
-    u = s1 - w0 * xs
-    xi = xs[:, topo.pair_i]
-    uj = u[:, topo.pair_j]
-    m = c[:, :, topo.pair_j] - xi[:, None] * uj[None]
-    blocks = -m
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    for k in range(3):
-        blocks[k, k] += tr
-    g = sxr - _cross(xs, sr)
-    return blocks, g
+    k = topo.points
+    a, x, r = weights[k], pos[:, k], residual[:, k]
+    ax, ar = a * x, a * r
+    feats = np.concatenate([a[None], ax, (x[:, None] * ax[None]).reshape(9, *a.shape), ar, _cross(x, ar)])
+    sums = np.zeros((19, len(topo.solvable), a.shape[-1]))
+    topo.to_bodies.add_into(sums, feats)
+    m0, m1, m2 = sums[0], sums[1:4], sums[4:13].reshape(3, 3, *sums.shape[1:])
+    inertia = np.zeros((6, 6) + sums.shape[1:])
+    inertia[:3, :3] = -m2
+    tr = m2[0, 0] + m2[1, 1] + m2[2, 2]
+    skew = _skew_soa(m1)
+    inertia[:3, 3:] = skew
+    inertia[3:, :3] = -skew
+    for c in range(3):
+        inertia[c, c] += tr
+        inertia[3 + c, 3 + c] = m0
+    force = np.concatenate([sums[16:19], sums[13:16]])
+    return inertia, force
 
 
-def tree_solve(blocks: np.ndarray, rhs: np.ndarray, topo: Topology) -> np.ndarray:
-    """Solve ``A x = rhs`` for the block-tree matrix of ``normal_equations`` (``blocks`` is
-    overwritten). Eliminates solvable joints deepest first: the Schur complement of a joint
-    only changes blocks between its ancestors, which exist already, so nothing fills in.
-    rhs: (3, S, T) -> x: (3, S, T)."""
-    rhs = rhs.copy()
+def _eliminate(ia, pa, x, diag, extra):
+    """One joint's rotation eliminated from its subtree's quadratic (articulated inertia
+    ``ia`` (6, 6, n, T), bias ``pa`` (6, n, T), joint positions ``x`` (3, n, T)). With
+    ``S = [I; [x]x]`` (a rotation ``w`` about ``x`` is the twist ``(w, x x w)``):
+    ``Phi = S^T ia``, ``U = Phi S + diag I``; the optimum is ``w = y - Psi tau`` for the
+    parent's twist ``tau``, ``Psi = U^-1 Phi``, ``y = U^-1 (extra - S^T pa)``."""
+    phi = ia[:3] - _cross(x[:, None], ia[3:])  # (3, 6, n, T)
+    u = phi[:, :3] + _cross(phi[:, 3:].swapaxes(0, 1), x[:, None]).swapaxes(0, 1)  # + Phi_v [x]x
+    for c in range(3):
+        u[c, c] += diag
+    uinv = _inv3(u)
+    beta = _cross(x, pa[3:]) - pa[:3]
+    if extra is not None:
+        beta += extra
+    return _mm(uinv, phi), _mv(uinv, beta), phi
+
+
+def solve_step(pos, weights, residual, diag, extra, topo: Topology) -> np.ndarray:
+    """The damped Gauss-Newton step: ``w`` (3, S, T) solving ``(J^T diag(a) J + diag I) w =
+    extra - J^T diag(a) r`` exactly, in O(J) per frame (module docstring).
+
+    pos, residual: (3, J, T) positions and residuals ``x - y``; weights: (J, T) (the root's
+    is ignored); diag: (T,) damping of every joint; extra: (3, S, T) or None. Bodies are
+    eliminated deepest first (each subtree's optimal cost is a quadratic in its parent's
+    twist: ``K = ia - Phi^T Psi``, ``h = pa + Phi^T y``), then the twists are pushed down
+    from the root.
+    """
+    inertia, force = body_inertias(pos, weights, residual, topo)
+    xs = pos[:, topo.solvable]
     saved = []
-    for lv in topo.tree_levels:
-        dinv = _inv3(blocks[:, :, lv.diag])  # (3, 3, n, T)
-        bjb = blocks[:, :, lv.jb_pair]  # A[j, b] for every strict ancestor b of each j
-        k = _mm(dinv[:, :, lv.jb_joint], bjb)  # D_j^-1 A[j, b]
-        y = _mv(dinv, rhs[:, lv.joints])  # D_j^-1 rhs_j
-        if len(lv.up_left):  # A[a, b] -= A[j, a]^T D_j^-1 A[j, b]
-            upd = _mtm(bjb[:, :, lv.up_left], k[:, :, lv.up_right])
-            blocks[:, :, lv.up_targets] -= np.matmul(lv.up_scatter, upd)
-        rhs[:, lv.jb_targets] -= np.matmul(lv.jb_scatter, _mtv(bjb, y[:, lv.jb_joint]))
-        saved.append((lv, k, y))
-    x = np.empty_like(rhs)
-    r = topo.root_slot
-    x[:, r] = _mv(_inv3(blocks[:, :, topo.diag_pairs[r]]), rhs[:, r])
-    for lv, k, y in reversed(saved):  # back-substitution, shallow levels first
-        x[:, lv.joints] = y - np.matmul(lv.to_joint, _mv(k, x[:, lv.jb_anc]))
-    return x
-
-
-def dense_matrix(blocks: np.ndarray, topo: Topology) -> np.ndarray:
-    """(T, 3S, 3S) dense form of ``normal_equations``' blocks, for tests and checks."""
-    t = blocks.shape[-1]
-    ns = len(topo.solvable)
-    a = np.zeros((t, ns, 3, ns, 3))
-    bl = np.moveaxis(blocks, (0, 1, 2), (2, 3, 1))  # (T, Q, 3, 3)
-    a[:, topo.pair_i, :, topo.pair_j, :] = np.swapaxes(bl, -1, -2).transpose(1, 0, 2, 3)
-    a[:, topo.pair_j, :, topo.pair_i, :] = bl.transpose(1, 0, 2, 3)
-    return a.reshape(t, 3 * ns, 3 * ns)
+    for lv in topo.body_levels:
+        ia, pa = inertia[:, :, lv.joints], force[:, lv.joints]
+        psi, y, phi = _eliminate(ia, pa, xs[:, lv.joints], diag, None if extra is None else extra[:, lv.joints])
+        lv.to_parents.add_into(inertia, ia - _mtm(phi, psi))
+        lv.to_parents.add_into(force, pa + _mtv(phi, y))
+        saved.append((lv, psi, y))
+    r = slice(topo.root_slot, topo.root_slot + 1)
+    _, y, _ = _eliminate(inertia[:, :, r], force[:, r], xs[:, r], diag, None if extra is None else extra[:, r])
+    step = np.empty_like(xs)
+    twist = np.empty((6,) + xs.shape[1:])
+    step[:, r] = y
+    twist[:3, r], twist[3:, r] = y, _cross(xs[:, r], y)
+    for lv, psi, y in reversed(saved):  # shallow levels first
+        tau = twist[:, lv.parents]
+        w = y - _mv(psi, tau)
+        step[:, lv.joints] = w
+        twist[:3, lv.joints] = tau[:3] + w
+        twist[3:, lv.joints] = tau[3:] + _cross(xs[:, lv.joints], w)
+    return step
 
 
 # -- Levenberg-Marquardt over all frames ------------------------------------------------------
@@ -365,8 +397,9 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     out = np.array(local, dtype=np.float64, copy=True)
     t = out.shape[0]
     mu = np.full(t, MIN_DAMPING) if damping is None else np.array(damping, dtype=np.float64, copy=True)
-    for start in range(0, t, CHUNK):
-        sl = slice(start, start + CHUNK)
+    chunk = topo.chunk
+    for start in range(0, t, chunk):
+        sl = slice(start, start + chunk)
         loc = _to_soa(out[sl], (2, 3, 1, 0))
         pri = None if prior is None else _to_soa(prior[sl], (2, 3, 1, 0))
         loc = _fit_chunk(loc, _to_soa(targets[sl], (2, 1, 0)), _to_soa(weights[sl], (1, 0)), topo,
@@ -382,7 +415,6 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
     """One chunk of ``fit_frames``, frames on the last axis; returns the new local rotations
     and updates ``mu`` in place."""
     s = topo.solvable
-    dp = topo.diag_pairs
     weights = weights.copy()
     weights[topo.root] = 0.0
     glob, pos = _fk_soa(local, topo)
@@ -399,16 +431,13 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
         else:
             loc, gl, ps = local[..., active], glob[..., active], pos[..., active]
             tg, wt = targets[..., active], weights[..., active]
-        blocks, g = normal_equations(ps, wt, ps - tg, topo)
+        diag = mu[active] * unit[active]
+        extra = None
         if plog is not None:
             # The prior residual log(P^T R) moves by G^T w to first order.
-            for k in range(3):
-                blocks[k, k, dp] += alpha
-            g += alpha * _mv(gl[:, :, s], plog[..., active])
-        damp = mu[active] * unit[active]
-        for k in range(3):
-            blocks[k, k, dp] += damp
-        step = tree_solve(blocks, -g, topo)  # (3, S, t) world-frame rotation vectors
+            diag = diag + alpha
+            extra = -alpha * _mv(gl[:, :, s], plog[..., active])
+        step = solve_step(ps, wt, ps - tg, diag, extra, topo)  # (3, S, t) world-frame rotation vectors
         trial = loc.copy()
         trial[:, :, s] = _mm(loc[:, :, s], _exp_soa(_mtv(gl[:, :, s], step)))  # R <- R exp(G^T w)
         tglob, tpos = _fk_soa(trial, topo)

@@ -93,45 +93,7 @@ def test_rotation_between_is_the_swing_and_kabsch_matches_scipy():
 
 
 # -- the solver's algebra ------------------------------------------------------------------------
-@pytest.mark.parametrize("skeleton", [toy_skeleton(), synthetic_clip(1.0).skeleton], ids=["toy", "synthetic21"])
-def test_normal_equations_and_tree_solve_match_dense_references(skeleton):
-    """J^T a J and J^T a r from subtree moments equal a central-difference Jacobian's, and the
-    tree elimination equals a dense solve."""
-    topo = solver.Topology.of(skeleton)
-    n, t = skeleton.n_joints, 4
-    rng = np.random.default_rng(2)
-    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.5)
-    glob, pos = solver.forward_kinematics(local, topo)
-    w = rng.uniform(size=(t, n))
-    w[:, topo.root] = 0.0
-    target = pos + rng.normal(0, 0.1, pos.shape)
-    blocks, g = solver.normal_equations(np.ascontiguousarray(pos.transpose(2, 1, 0)), np.ascontiguousarray(w.T),
-                                        np.ascontiguousarray((pos - target).transpose(2, 1, 0)), topo)
-    s = topo.solvable
-
-    def moved(omega):  # the solver's increment: R_j <- R_j exp(G_j^T w_j)
-        loc = local.copy()
-        loc[:, s] = local[:, s] @ exp_so3(np.einsum("tsba,tsb->tsa", glob[:, s], omega))
-        return solver.forward_kinematics(loc, topo)[1]
-
-    jac = np.zeros((t, n, 3, len(s), 3))
-    eps = 1e-6
-    for a in range(len(s)):
-        for c in range(3):
-            d = np.zeros((t, len(s), 3))
-            d[:, a, c] = eps
-            jac[:, :, :, a, c] = (moved(d) - moved(-d)) / (2 * eps)
-    jac = jac.reshape(t, 3 * n, -1)
-    wr = np.repeat(w, 3, axis=1)
-    dense = np.einsum("tri,tr,trj->tij", jac, wr, jac)
-    grad = np.einsum("tri,tr,tr->ti", jac, wr, (pos - target).reshape(t, -1))
-    np.testing.assert_allclose(solver.dense_matrix(blocks, topo), dense, atol=1e-8)
-    np.testing.assert_allclose(g.transpose(2, 1, 0).reshape(t, -1), grad, atol=1e-8)
-    for k in range(3):
-        blocks[k, k, topo.diag_pairs] += 0.01
-    x = solver.tree_solve(blocks.copy(), g, topo).transpose(2, 1, 0).reshape(t, -1)
-    ref = np.linalg.solve(solver.dense_matrix(blocks, topo), g.transpose(2, 1, 0).reshape(t, -1, 1))[..., 0]
-    np.testing.assert_allclose(x, ref, atol=1e-12)
+# The Gauss-Newton step against dense references: tests/test_ik_solver.py.
 
 
 def test_temporal_track_equals_dense_least_squares_and_halves_at_the_cutoff():

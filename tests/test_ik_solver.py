@@ -1,0 +1,182 @@
+"""The IK solver's Gauss-Newton step (tree recursion) against dense references, and its
+resource use on deep skeletons (linear in the number of joints)."""
+
+import time
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from mocapbench.datasets.skeleton import Skeleton
+from mocapbench.datasets.synthetic import SyntheticDataset
+from mocapbench.methods import _ik_solver as solver
+from mocapbench.methods._rotations import exp_so3
+from mocapbench.methods.conformance import toy_skeleton
+from mocapbench.methods.ik import solve_ik
+
+
+def chain_skeleton(n_joints: int, bone: float = 0.05) -> Skeleton:
+    """A single chain of ``n_joints`` joints, each ``bone`` metres above its parent."""
+    offsets = np.zeros((n_joints, 3))
+    offsets[1:, 1] = bone
+    return Skeleton(tuple(f"j{k}" for k in range(n_joints)), np.arange(n_joints) - 1, offsets, root=0)
+
+
+def random_tree(n_joints: int, seed: int) -> Skeleton:
+    """A random tree (parents before children) with random bone offsets."""
+    rng = np.random.default_rng(seed)
+    parents = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, n_joints)])
+    offsets = rng.normal(0, 0.2, (n_joints, 3))
+    offsets[0] = 0.0
+    return Skeleton(tuple(f"j{k}" for k in range(n_joints)), parents, offsets, root=0)
+
+
+SKELETONS = {
+    "toy": toy_skeleton(),
+    "synthetic21": SyntheticDataset(n_clips=1, seconds=1.0).clips()[0].skeleton,
+    "tree15": random_tree(15, 4),
+    "chain12": chain_skeleton(12, 0.2),
+}
+
+
+def _soa(pos, w, res):
+    return (np.ascontiguousarray(pos.transpose(2, 1, 0)), np.ascontiguousarray(w.T),
+            np.ascontiguousarray(res.transpose(2, 1, 0)))
+
+
+@pytest.mark.parametrize("name", list(SKELETONS))
+def test_solve_step_equals_the_dense_damped_gauss_newton_solve(name):
+    """``(J^T a J + d I) w = e - J^T a r`` with J a central-difference Jacobian of the solver's
+    own rotation update, solved densely, equals the tree recursion's step."""
+    skeleton = SKELETONS[name]
+    topo = solver.Topology.of(skeleton)
+    n, t = skeleton.n_joints, 4
+    rng = np.random.default_rng(2)
+    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.5)
+    glob, pos = solver.forward_kinematics(local, topo)
+    w = rng.uniform(size=(t, n))
+    w[:, topo.root] = 0.0
+    target = pos + rng.normal(0, 0.1, pos.shape)
+    s = topo.solvable
+
+    def moved(omega):  # the solver's increment: R_j <- R_j exp(G_j^T w_j)
+        loc = local.copy()
+        loc[:, s] = local[:, s] @ exp_so3(np.einsum("tsba,tsb->tsa", glob[:, s], omega))
+        return solver.forward_kinematics(loc, topo)[1]
+
+    jac = np.zeros((t, n, 3, len(s), 3))
+    eps = 1e-6
+    for a in range(len(s)):
+        for c in range(3):
+            d = np.zeros((t, len(s), 3))
+            d[:, a, c] = eps
+            jac[:, :, :, a, c] = (moved(d) - moved(-d)) / (2 * eps)
+    jac = jac.reshape(t, 3 * n, -1)
+    wr = np.repeat(w, 3, axis=1)
+    normal = np.einsum("tri,tr,trj->tij", jac, wr, jac)
+    grad = np.einsum("tri,tr,tr->ti", jac, wr, (pos - target).reshape(t, -1))
+    diag = np.array([0.01, 0.1, 1e-3, 0.5])
+    extra = rng.normal(size=(3, len(s), t))
+    rhs = extra.transpose(2, 1, 0).reshape(t, -1) - grad
+    ref = np.linalg.solve(normal + diag[:, None, None] * np.eye(3 * len(s)), rhs[..., None])[..., 0]
+    step = solver.solve_step(*_soa(pos, w, pos - target), diag, extra, topo)
+    np.testing.assert_allclose(step.transpose(2, 1, 0).reshape(t, -1), ref, atol=1e-7)
+    no_extra = solver.solve_step(*_soa(pos, w, pos - target), diag, None, topo)
+    ref0 = np.linalg.solve(normal + diag[:, None, None] * np.eye(3 * len(s)), -grad[..., None])[..., 0]
+    np.testing.assert_allclose(no_extra.transpose(2, 1, 0).reshape(t, -1), ref0, atol=1e-7)
+
+
+def test_body_inertia_is_the_sum_of_its_points_rigid_motion_energy():
+    """``T^T I T = sum_k a_k |v - x_k x omega|^2`` over each body's points, for any twist."""
+    skeleton = SKELETONS["tree15"]
+    topo = solver.Topology.of(skeleton)
+    rng = np.random.default_rng(5)
+    pos, w, res = rng.normal(size=(3, 15, 2)), rng.uniform(size=(15, 2)), rng.normal(size=(3, 15, 2))
+    inertia, force = solver.body_inertias(pos, w, res, topo)
+    twist = rng.normal(size=(6, 2))
+    for slot, j in enumerate(topo.solvable):
+        kids = topo.children[slot]
+        moves = twist[3:, None] - np.cross(pos[:, kids], twist[:3, None], axis=0)  # (3, C, T)
+        energy = (w[kids] * (moves * moves).sum(0)).sum(0)
+        work = (w[kids] * (moves * res[:, kids]).sum(0)).sum(0)
+        np.testing.assert_allclose(np.einsum("at,abt,bt->t", twist, inertia[:, :, slot], twist), energy, atol=1e-12)
+        np.testing.assert_allclose(np.einsum("at,at->t", twist, force[:, slot]), work, atol=1e-12)
+
+
+def test_topology_tables_of_a_branching_tree():
+    topo = solver.Topology.of(toy_skeleton())  # parents -1 0 1 1 3 1 5 0 0
+    np.testing.assert_array_equal(topo.solvable, [0, 1, 3, 5])
+    assert [list(c) for c in topo.children] == [[1, 7, 8], [2, 3, 5], [4], [6]]
+    assert [list(lv) for lv in topo.levels] == [[1, 7, 8], [2, 3, 5], [4, 6]]
+    # Bodies deepest first: Arm_L and Arm_R (slots 2, 3) into Spine (slot 1), then Spine into Hips.
+    assert [(list(lv.joints), list(lv.parents)) for lv in topo.body_levels] == [([2, 3], [1, 1]), ([1], [0])]
+    assert topo.root_slot == 0 and topo.chunk == solver.CHUNK
+    assert solver.Topology.of(chain_skeleton(2000)).chunk == solver.CHUNK_VALUES // 2000
+
+
+def test_fit_frames_does_not_depend_on_the_chunk_size(monkeypatch):
+    skeleton = SKELETONS["synthetic21"]
+    topo = solver.Topology.of(skeleton)
+    rng = np.random.default_rng(7)
+    t, n = 37, skeleton.n_joints
+    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.3)
+    target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, 0.02, (t, n, 3))
+    start = solver.analytic_init(target, np.ones((t, n)), topo)
+    whole, mu = solver.fit_frames(start, target, np.ones((t, n)), topo, iterations=3)
+    monkeypatch.setattr(solver, "CHUNK", 8)
+    pieces, mu8 = solver.fit_frames(start, target, np.ones((t, n)), topo, iterations=3)
+    np.testing.assert_array_equal(whole, pieces)
+    np.testing.assert_array_equal(mu, mu8)
+
+
+# -- resources on deep skeletons ------------------------------------------------------------------
+def _peak_and_cpu(fn):
+    """(result, peak traced bytes, CPU seconds) of ``fn()``; numpy reports its buffers to
+    tracemalloc, so the peak covers every array the solver allocates."""
+    tracemalloc.start()
+    cpu = time.process_time()
+    try:
+        out = fn()
+        cpu = time.process_time() - cpu
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return out, peak, cpu
+
+
+def test_a_1000_joint_chain_steps_in_linear_memory_and_time():
+    """The old ancestor-pair tables needed ~J^2 / 2 blocks per frame (500,000 for 1,000
+    joints: gigabytes); the recursion keeps a few 6x6 blocks per joint and frame."""
+    sk = chain_skeleton(1000)
+    rng = np.random.default_rng(0)
+    t = 16
+    (topo, step), peak, cpu = _peak_and_cpu(lambda: _chain_step(sk, rng, t))
+    assert step.shape == (3, 999, t)  # the last joint is a leaf and np.all(np.isfinite(step))
+    assert peak < 40e6, f"peak {peak / 1e6:.0f} MB"
+    assert cpu < 20.0, f"{cpu:.1f} s CPU"
+
+
+def _chain_step(sk, rng, t):
+    topo = solver.Topology.of(sk)
+    local = exp_so3(rng.normal(size=(t, sk.n_joints, 3)) * 0.05)
+    _, pos = solver.forward_kinematics(local, topo)
+    target = pos + rng.normal(0, 0.01, pos.shape)
+    w = np.ones((t, sk.n_joints))
+    return topo, solver.solve_step(*_soa(pos, w, pos - target), np.full(t, 1e-3), None, topo)
+
+
+def test_the_150_joint_chain_of_the_hardening_report_solves_in_bounded_memory_and_time():
+    """The reported case (a 150-joint chain, 3 frames) took 22 GB and did not finish in 250 s;
+    the whole IK solve (temporal track, reweighting, polish) now fits in tens of MB."""
+    sk = chain_skeleton(150)
+    rng = np.random.default_rng(1)
+    topo = solver.Topology.of(sk)
+    pose = np.repeat(exp_so3(rng.normal(size=(1, 150, 3)) * 0.1), 3, axis=0)  # held still
+    truth = solver.forward_kinematics(pose, topo)[1]
+    noisy = truth + rng.normal(0, 0.002, truth.shape)
+    (rot, pos), peak, cpu = _peak_and_cpu(lambda: solve_ik(noisy, np.ones((3, 150), bool), sk))
+    lengths = np.linalg.norm(pos[:, 1:] - pos[:, :-1], axis=-1)
+    np.testing.assert_allclose(lengths, 0.05, atol=1e-12)
+    assert np.abs(pos - truth).max() < 0.02  # 2 mm noise on each of 150 joints, 7.5 m of chain
+    assert peak < 20e6, f"peak {peak / 1e6:.0f} MB"
+    assert cpu < 30.0, f"{cpu:.1f} s CPU"
