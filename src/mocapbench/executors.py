@@ -3,12 +3,21 @@
 Each executor only submits independent jobs and collects them as they finish; scheduling is
 left to ``concurrent.futures`` or Dask's distributed scheduler. A Dask cluster needs the cache
 folder on storage every worker can reach.
+
+Local worker processes watch their parent: when it is gone (killed, even with ``kill -9``,
+which runs no clean-up) a worker exits within :data:`WATCH_INTERVAL` seconds instead of
+living on as an orphan.
 """
 
 from __future__ import annotations
 
 import os
+import threading
+import time
 from typing import Any, Callable, Iterable, List, Optional
+
+#: Seconds between a worker's checks that its parent process is still there.
+WATCH_INTERVAL = 0.25
 
 
 def _bar(total: int, desc: str, progress: bool):
@@ -33,6 +42,20 @@ class SerialExecutor:
         return out
 
 
+def _watch_parent(parent: int, interval: float = WATCH_INTERVAL) -> None:
+    """Worker initializer: a daemon thread that ends this process once its parent ``parent``
+    is gone. A killed parent's children are re-parented (to init or a subreaper), so a
+    changed ``os.getppid()`` says the parent died; ``os._exit`` ends the worker at once,
+    also in the middle of a job (its result has no one to go to)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(70)
+
+    threading.Thread(target=watch, name="mocapbench-parent-watch", daemon=True).start()
+
+
 class ProcessExecutor(SerialExecutor):
     def __init__(self, workers: Optional[int] = None):
         self.workers = workers or os.cpu_count() or 1
@@ -43,7 +66,8 @@ class ProcessExecutor(SerialExecutor):
         from concurrent.futures import ProcessPoolExecutor
 
         # spawn: workers never inherit a parent's torch or BLAS thread state
-        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                        initializer=_watch_parent, initargs=(os.getpid(),))
         return self
 
     def __exit__(self, *exc):
