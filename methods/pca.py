@@ -59,6 +59,8 @@ TUKEY_CUTOFF = 3.0
 # Added to the diagonal of every normal matrix: keeps a frame with too few observed joints
 # solvable (its coefficients go to zero, i.e. the mean pose) without visibly biasing others.
 JITTER = 1e-12
+# Entries (rows x k x k) of the normal matrices :func:`robust_project` builds at once.
+PROJECT_BLOCK = 1 << 18
 
 
 # -- the robust projection -------------------------------------------------------------
@@ -102,33 +104,58 @@ def robust_project(
     n, u_count, _ = x.shape
     k = basis.shape[-1]
     observed = np.asarray(observed, dtype=bool)
-    xc = np.where(observed[..., None], x - mean, 0.0)
-    flat_basis = basis.reshape(3 * u_count, k)
+    xc = np.where(observed[..., None], x - mean, 0.0).reshape(n, 3 * u_count)
+    flat_basis = np.ascontiguousarray(basis.reshape(3 * u_count, k))
     # Per-unit Gram blocks: the normal matrix of a row is sum_u w_u B_u^T B_u, a matmul.
     gram = np.einsum("uck,ucl->ukl", basis, basis).reshape(u_count, k * k)
     prior = JITTER * np.eye(k)
     if ridge > 0.0:
         prior = prior + np.diag(ridge / np.maximum(np.asarray(variance, dtype=np.float64), 1e-300))
+    recon = np.empty((n, 3 * u_count))
     w = observed.astype(np.float64)
-    recon = np.empty_like(xc)
-    active = np.arange(n)  # rows whose weights changed since their last solve
+    # Rows are independent: blocks whose normal matrices stay in cache (a whole long clip's
+    # (N, k, k) would not fit in memory bandwidth, let alone cache).
+    rows = max(64, PROJECT_BLOCK // (k * k))
+    for lo in range(0, n, rows):
+        hi = min(n, lo + rows)
+        _irls_rows(xc[lo:hi], observed[lo:hi], w[lo:hi], recon[lo:hi], flat_basis, gram, prior, scale, weight,
+                   n_iter, tol)
+    return recon.reshape(n, u_count, 3) + mean, w
+
+
+def _irls_rows(xc, observed, w, recon, flat_basis, gram, prior, scale, weight, n_iter, tol) -> None:
+    """IRLS for the rows of one block, in place: ``xc`` (N, 3U) centred points, ``w`` (N, U)
+    starting weights, ``recon`` (N, 3U) receives the centred reconstruction."""
+    k = flat_basis.shape[1]
+    u_count = w.shape[1]
+    active = None  # None: every row (its weights changed since its last solve)
     for it in range(n_iter + 1):
-        wa = w[active]
+        wa = w if active is None else w[active]
+        xa = xc if active is None else xc[active]
         a = (wa @ gram).reshape(-1, k, k)
         a += prior
-        b = (wa[..., None] * xc[active]).reshape(-1, 3 * u_count) @ flat_basis
+        b = (np.repeat(wa, 3, axis=1) * xa) @ flat_basis
         z = np.linalg.solve(a, b[..., None])[..., 0]
-        recon[active] = (z @ flat_basis.T).reshape(-1, u_count, 3)
+        ra = z @ flat_basis.T
+        if active is None:
+            recon[:] = ra
+        else:
+            recon[active] = ra
         if it == n_iter:
             break
-        residual = np.linalg.norm(xc[active] - recon[active], axis=-1)
-        w_new = np.where(observed[active], robust_weights(residual, scale, weight), 0.0)
+        d = (xa - ra).reshape(-1, u_count, 3)
+        residual = np.sqrt(np.einsum("nuc,nuc->nu", d, d))
+        oa = observed if active is None else observed[active]
+        w_new = np.where(oa, robust_weights(residual, scale, weight), 0.0)
         moved = np.max(np.abs(w_new - wa), axis=1, initial=0.0) > tol
-        w[active] = w_new
-        active = active[moved]
+        if active is None:
+            w[:] = w_new
+            active = np.flatnonzero(moved)
+        else:
+            w[active] = w_new
+            active = active[moved]
         if active.size == 0:
             break
-    return recon + mean, w
 
 
 # -- the root row ---------------------------------------------------------------------------
