@@ -67,6 +67,13 @@ def run(args) -> int:
         first = dn.load_capture(inputs[0][0], units=args.units)
     # A folder data set takes the capture's units (a registered one knows its own).
     ds_options = {"units": args.units} if args.dataset and args.units and Path(args.dataset).is_dir() else None
+    if args.checkpoint:  # the checkpoint names its method when --method is left out
+        from mocapbench.methods._checkpoint import resolve_checkpoint
+
+        args.method, params = resolve_checkpoint(args.checkpoint, args.method, params)
+        params.pop("checkpoint")  # prepare_method passes it on
+    elif not args.method:
+        raise MocapbenchError("denoise needs --method NAME, or --checkpoint CKPT (which names its own)")
     method, fit = dn.prepare_method(args.method, params, dataset=args.dataset, checkpoint=args.checkpoint,
                                     noise=args.noise, seed=args.seed, dataset_options=ds_options,
                                     skeleton=first.skeleton if first is not None else None)
@@ -107,7 +114,8 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n", 1)[1].replace("``", "") if __doc__ else None,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("inputs", nargs="+", metavar="IN", help="BVH files, or folders of them")
-    p.add_argument("--method", "-m", required=True, help="a method name ('mocapbench list methods'); a+b chains")
+    p.add_argument("--method", "-m", default=None, help="a method name ('mocapbench list methods'); a+b chains "
+                   "(default with --checkpoint: the method the checkpoint was trained as)")
     add_param_option(p)
     p.add_argument("--checkpoint", default=None, metavar="CKPT", help="a trained checkpoint (the method's "
                    "'checkpoint' parameter)")

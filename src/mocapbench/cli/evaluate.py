@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from mocapbench.errors import MocapbenchError
+
 from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json
 
 
@@ -10,12 +12,17 @@ def run(args) -> int:
 
     apply_data_option(args)
     params = parse_params(args.param)
+    method = args.method
     if args.checkpoint:
         # A method that can load trained weights takes them as its `checkpoint` parameter
-        # and skips training in fit.
-        params["checkpoint"] = args.checkpoint
+        # and skips training in fit; the checkpoint names the method when --method is left out.
+        from mocapbench.methods._checkpoint import resolve_checkpoint
+
+        method, params = resolve_checkpoint(args.checkpoint, method, params)
+    elif not method:
+        raise MocapbenchError("evaluate needs --method NAME, or --checkpoint CKPT (which names its own)")
     result = evaluate(
-        args.method, args.dataset, noise=args.noise, seeds=range(args.seeds),
+        method, args.dataset, noise=args.noise, seeds=range(args.seeds),
         params=params, train_dataset=args.train_dataset,
         limit=args.limit,
     )
@@ -28,7 +35,8 @@ def register(sub) -> None:
                        description="Fit METHOD on the training split (of --train-dataset where given), "
                                    "corrupt the test split with --noise for each seed, denoise, and print "
                                    "the JSON of `mocapbench score`.")
-    p.add_argument("--method", required=True, help="registered method, or a chain such as kalman+ik")
+    p.add_argument("--method", default=None, help="registered method, or a chain such as kalman+ik "
+                   "(default with --checkpoint: the method the checkpoint was trained as)")
     add_param_option(p)
     p.add_argument("--dataset", required=True)
     p.add_argument("--train-dataset", default=None, help="fit on this data set instead (same skeleton)")

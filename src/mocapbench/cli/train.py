@@ -139,7 +139,8 @@ def _common_options(p) -> None:
     p.add_argument("--dataset", required=True, help="registered data set or a folder of BVH files")
     p.add_argument("--iterations", type=int, default=None, help="training iterations (default: the method's)")
     p.add_argument("--device", default=None, help="auto (CUDA where present), cpu, cuda, cuda:N")
-    p.add_argument("--noise", default="paper", help="noise model the training windows are corrupted by")
+    p.add_argument("--noise", default=None, help="noise model the training windows are corrupted by "
+                   "(default: the method's own: paper for the GRUs, train-mix for SmoothNet)")
     p.add_argument("--seed", type=int, default=0, help="seed of initial weights, windows and noise")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_data_option(p)

@@ -1,0 +1,176 @@
+"""SmoothNet denoisers (Zeng et al., "SmoothNet: A Plug-and-Play Network for Refining Human
+Poses in Videos", ECCV 2022): a residual MLP over the time axis of a window, the temporal
+refiner the pose-estimation field compares smoothers against.
+
+Registered names, for window sizes 8, 16, 32 and 64 frames:
+
+- ``smoothnet-causal-{W}``: the window ends at the current frame; causal (streams with a
+  delay of zero frames: the output at frame t sees frames t-W+1 .. t);
+- ``smoothnet-{W}``: the window is centred, every frame is the average of the W window
+  estimates that cover it; offline.
+
+The network (:mod:`mocapbench.methods._smoothnet_model`) treats every coordinate of every joint
+as one channel through the same MLP, with the observation mask as extra inputs. Training
+reuses the GRU's pipeline (:mod:`mocapbench.methods._gru_train`: window sampler, on-the-fly
+corruption by the shared noise generator, eq. 4 loss, Adam with a stepped learning rate,
+validation on whole clips, checkpoints that resume exactly, Ctrl-C saving); checkpoints are
+data (:mod:`mocapbench.methods._checkpoint`) and carry the architecture they were trained
+with. The default training noise is ``train-mix``, the mixture of every noise scenario and
+severity the blind protocol trains on (``mixed`` where that model is not registered).
+
+Defaults follow the paper's network (hidden 512, residual blocks of 256, 3 blocks, Adam at
+lr 0.001) without its dropout (0.5): dropout draws from torch's global generator, which the
+checkpoints do not record, so with ``dropout > 0`` neither two runs of one seed nor an
+interrupted and resumed run end with the same weights; at 0 both do. Every one is an
+``__init__`` parameter. Timings and trained budgets live in bench/ (``test_bench_train.py``
+and the checkpoints' records), not here.
+
+Torch is imported lazily (the ``learned`` extra), as for the GRUs.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, Optional
+
+import numpy as np
+
+from mocapbench.errors import InputError, MocapbenchError
+
+from .base import register_method
+from .gru import GRUMethod, _torch
+
+WINDOWS = (8, 16, 32, 64)
+
+
+def window_scale(clips, window: int, floor: float) -> np.ndarray:
+    """Per coordinate (3J,): the RMS distance of a frame from the mean of the ``window``
+    frames ending at it, over every such stretch of the training clips, floored at ``floor``
+    metres: how far a coordinate strays within a window, the unit of SmoothNet's input."""
+    sums, count = 0.0, 0
+    for clip in clips:
+        p = clip.positions.reshape(clip.n_frames, -1).astype(np.float64)
+        if len(p) < window:
+            continue
+        cs = np.concatenate([np.zeros((1, p.shape[1])), np.cumsum(p, axis=0)])
+        mean = (cs[window:] - cs[:-window]) / window  # (T - window + 1, 3J): windows ending at t
+        dev = p[window - 1:] - mean
+        sums = sums + np.square(dev).sum(axis=0)
+        count += len(dev)
+    if not count:
+        raise MocapbenchError(f"no training clip has {window} frames; lower window")
+    return np.maximum(np.sqrt(sums / count), floor)
+
+
+class SmoothNetMethod(GRUMethod):
+    """SmoothNet denoiser; see the module docstring. Fitted state: ``net_`` and ``meta_``."""
+
+    family = "smoothnet"
+    architecture_keys = ("window", "centred", "hidden", "res_hidden", "blocks", "mask_input")
+    paper_iterations = None
+    default_noise = "train-mix"
+
+    def __init__(self, window: int = 32, *, centred: bool = True, hidden: int = 512,
+                 res_hidden: int = 256, blocks: int = 3, dropout: float = 0.0, mask_input: bool = True,
+                 iterations: int = 20_000, batch: int = 64, lr: float = 0.001, lr_decay: float = 0.5,
+                 lr_step: int = 5_000, clip_grad: Optional[float] = 1.0, vel_weight: float = 0.0,
+                 std_floor: float = 0.005, seed: Optional[int] = None, val_every: int = 500,
+                 checkpoint_every: int = 500, device: str = "auto", checkpoint: Optional[str] = None,
+                 progress: bool = True):
+        self.window, self.centred, self.hidden = window, centred, hidden
+        self.res_hidden, self.blocks, self.dropout, self.mask_input = res_hidden, blocks, dropout, mask_input
+        self.iterations, self.batch, self.lr = iterations, batch, lr
+        self.lr_decay, self.lr_step, self.clip_grad, self.vel_weight = lr_decay, lr_step, clip_grad, vel_weight
+        self.std_floor, self.seed = std_floor, seed
+        self.val_every, self.checkpoint_every = val_every, checkpoint_every
+        self.device, self.checkpoint, self.progress = device, checkpoint, progress
+
+    @property
+    def causal(self) -> bool:  # type: ignore[override]
+        return not self.centred
+
+    @classmethod
+    def conformance_params(cls) -> Dict[str, Any]:
+        """A network of a few units trained a few iterations: the pipeline, fast."""
+        return {"hidden": 16, "res_hidden": 8, "blocks": 1, "iterations": 12, "batch": 8,
+                "lr_step": 6, "val_every": 6, "checkpoint_every": 6, "device": "cpu", "progress": False}
+
+    def training_noise(self, noise: Any = None) -> Any:
+        """``noise``, or ``train-mix`` (``mixed`` where ``train-mix`` is not registered)."""
+        if noise is not None:
+            return noise
+        from mocapbench.noise import NOISE
+
+        return self.default_noise if self.default_noise in NOISE else "mixed"
+
+    # -- configuration --------------------------------------------------------
+    def _validate(self) -> None:
+        positive = {"window": self.window, "hidden": self.hidden, "res_hidden": self.res_hidden,
+                    "batch": self.batch, "lr_step": self.lr_step, "val_every": self.val_every,
+                    "checkpoint_every": self.checkpoint_every}
+        bad = [k for k, v in positive.items() if isinstance(v, bool) or not isinstance(v, int) or v < 1]
+        if not isinstance(self.blocks, int) or self.blocks < 0:
+            bad.append("blocks")
+        if not isinstance(self.iterations, int) or self.iterations < 0:
+            bad.append("iterations")
+        if not 0 <= self.dropout < 1:
+            bad.append("dropout")
+        if not self.lr > 0 or not 0 < self.lr_decay <= 1 or not self.std_floor > 0:
+            bad.append("lr/lr_decay/std_floor")
+        if self.clip_grad is not None and not self.clip_grad > 0:
+            bad.append("clip_grad")
+        if isinstance(self.vel_weight, bool) or not isinstance(self.vel_weight, (int, float)) or not self.vel_weight >= 0:
+            bad.append("vel_weight")
+        if bad:
+            raise InputError(f"{type(self).__name__}: bad value for {', '.join(bad)} in {self.get_params()}")
+
+    @staticmethod
+    def describe(arch: Dict[str, Any]) -> str:
+        kind = "centred" if arch.get("centred") else "causal"
+        return (f"{kind} {arch.get('window')}-frame SmoothNet {arch.get('hidden')}/{arch.get('res_hidden')}"
+                f"x{arch.get('blocks')}" + (" (mask_input)" if arch.get("mask_input") else ""))
+
+    # -- the network ------------------------------------------------------------
+    def _normalisation(self, train):
+        from . import _gru_train as tr
+
+        mean, _ = tr.normalisation(train, self.std_floor)
+        return mean, window_scale(train, self.window, self.std_floor)
+
+    def _sampler(self, train):
+        from . import _gru_train as tr
+
+        return tr.WindowSampler(train, self.window)
+
+    def _build(self, n_joints: int, seed: int):
+        torch = _torch()
+
+        from ._smoothnet_model import SmoothNet
+
+        with torch.random.fork_rng(devices=[]):  # seed the initial weights, leave global state alone
+            torch.manual_seed(seed)
+            return SmoothNet(n_joints, self.window, hidden=self.hidden, res_hidden=self.res_hidden,
+                             blocks=self.blocks, dropout=self.dropout, causal=not self.centred,
+                             mask_input=self.mask_input)
+
+    def denoise(self, noisy, mask, skeleton, fps):
+        torch = _torch()
+        net = self._fitted()
+        self._check_skeleton(skeleton, fps)
+        noisy, mask = np.asarray(noisy), np.asarray(mask, dtype=bool)
+        j = skeleton.n_joints
+        if noisy.ndim != 3 or noisy.shape[1:] != (j, 3) or mask.shape != noisy.shape[:2]:
+            raise InputError(f"denoise needs noisy (T, {j}, 3) and mask (T, {j}), got {noisy.shape} and {mask.shape}")
+        device = net.mean.device
+        with torch.no_grad():
+            x = torch.as_tensor(noisy, dtype=torch.float32, device=device)[None]
+            est = net.whole_clip(x, torch.as_tensor(mask, device=device)[None])
+        return est[0].double().cpu().numpy()
+
+    def stream(self, skeleton=None, fps=None):
+        raise MocapbenchError("SmoothNet serves whole clips; a causal SmoothNet's output at a frame "
+                              "is its denoise() of the clip up to that frame")
+
+
+for _w in WINDOWS:
+    register_method(f"smoothnet-causal-{_w}", window=_w, centred=False)(SmoothNetMethod)
+    register_method(f"smoothnet-{_w}", window=_w, centred=True)(SmoothNetMethod)
