@@ -215,7 +215,11 @@ def load_clip(path, units=None, missing=None, label: Optional[str] = None) -> Vi
     all_names = b.position_names(end_sites=True)
     names = [all_names[r] for r in rows]
     n_body = int(np.sum(rows < sk.n_joints))
-    positions = b.positions(end_sites=True)[:, rows] * scale
+    if not (np.isfinite(b.fps) and b.fps > 0):
+        raise InputError(f"the frame rate {b.fps} is not a positive finite number", path=str(path))
+    with np.errstate(over="ignore", invalid="ignore"):  # huge channels: reported below, by frame and joint
+        positions = b.positions(end_sites=True)[:, rows] * scale
+    _check_drawable(positions, names, path)
     clip = ViewerClip(label or path.stem, path.name, b.fps, names, parents, positions, n_body, scale, unit)
     if missing is not None:
         body_mask = read_missing_npy(missing, b.n_frames, names[:n_body], clip=str(path))
@@ -227,6 +231,25 @@ def load_clip(path, units=None, missing=None, label: Optional[str] = None) -> Vi
         clip.missing = read_missing_sidecar(sidecar_path(path), b.n_frames, names, ignored)
         clip.missing_from = str(sidecar_path(path))
     return clip
+
+
+#: The farthest a drawn point may be from the world origin, metres: no capture volume is
+#: near it, and it keeps every coordinate an exact 32-bit count of millimetres.
+MAX_DRAWABLE_M = 1.0e6
+
+
+def _check_drawable(positions: np.ndarray, names: Sequence[str], path) -> None:
+    """Refuse non-finite or absurdly far positions (a corrupt channel), naming the first."""
+    bad = ~np.isfinite(positions) | (np.abs(np.nan_to_num(positions, nan=0.0)) > MAX_DRAWABLE_M)
+    if not bad.any():
+        return
+    t, j, axis = (int(v) for v in np.argwhere(bad)[0])
+    value = positions[t, j, axis]
+    what = ("is not finite (NaN or infinite)" if not np.isfinite(value) else
+            f"is {abs(value):.3g} m from the origin, beyond the {MAX_DRAWABLE_M / 1000:,.0f} km the viewer draws")
+    n_frames = int(bad.any(axis=(1, 2)).sum())
+    raise InputError(f"frame {t}, {names[j]} {'xyz'[axis]}: the position {what}; {n_frames} frame(s) affected: "
+                     "a corrupt channel value?", path=str(path))
 
 
 # --------------------------------------------------------------------------------------

@@ -24,7 +24,7 @@ from typing import Any, Dict, List, Optional
 
 from mocapbench.errors import MocapbenchError
 
-from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json
+from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json, seed_type
 
 POSITION_FORMATS = (".npy", ".csv")
 
@@ -123,7 +123,7 @@ def register(sub) -> None:
                    help="fit the method on this data set's train/validation splits (a name or a folder of BVH)")
     add_data_option(p)
     p.add_argument("--noise", default="paper", help="the noise model a fit tunes against (default: paper)")
-    p.add_argument("--seed", type=int, default=0, help="seed of that noise (default: 0)")
+    p.add_argument("--seed", type=seed_type(), default=0, help="seed of that noise (default: 0)")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="OUT.bvh, or a folder (several inputs)")
     p.add_argument("--positions", default=None, metavar="OUT.npy|OUT.csv",
                    help="also write the denoised world positions (file units); with several inputs: npy or csv")

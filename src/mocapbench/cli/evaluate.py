@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from mocapbench.errors import MocapbenchError
 
-from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json
+from ._common import (MAX_SEEDS, WHY_SEEDS, add_data_option, add_param_option, apply_data_option, count, parse_params,
+                      print_json)
 
 
 def run(args) -> int:
@@ -41,8 +42,8 @@ def register(sub) -> None:
     p.add_argument("--dataset", required=True)
     p.add_argument("--train-dataset", default=None, help="fit on this data set instead (same skeleton)")
     p.add_argument("--noise", default="paper")
-    p.add_argument("--seeds", type=int, default=1, help="number of noise seeds (0..K-1)")
-    p.add_argument("--limit", type=int, default=None, help="only the first N test clips")
+    p.add_argument("--seeds", type=count(1, MAX_SEEDS, WHY_SEEDS), default=1, help="number of noise seeds (0..K-1)")
+    p.add_argument("--limit", type=count(1), default=None, help="only the first N test clips")
     p.add_argument("--checkpoint", default=None, help="a trained model to use instead of fitting")
     p.add_argument("-v", "--verbose", action="store_true", help="also print method, params, fps")
     add_data_option(p)

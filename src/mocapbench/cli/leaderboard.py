@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 import shlex
 from pathlib import Path
 
+from mocapbench import io as outio
 from mocapbench.errors import MocapbenchError
 
-from ._common import add_data_option, apply_data_option
+from ._common import MAX_SEEDS, MAX_WORKERS, WHY_SEEDS, WHY_WORKERS, add_data_option, apply_data_option, count
 
 QUICK = Path(__file__).resolve().parent.parent / "quick.toml"
 
@@ -37,12 +37,7 @@ def _config(args):
 
 
 def _write_text(path: Path, text: str, force: bool) -> None:
-    if path.exists() and not force:
-        raise MocapbenchError(f"{path} exists; pass --force to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    outio.write_atomic(path, text, overwrite=force)
 
 
 def run_leaderboard(args) -> int:
@@ -103,15 +98,15 @@ def register(sub) -> None:
     p.add_argument("--exclude", nargs="+", help="method names or wildcards to leave out")
     p.add_argument("--datasets", nargs="+", help="data sets (override the config)")
     p.add_argument("--noise", nargs="+", help="noise models (override the config)")
-    p.add_argument("--seeds", type=int, help="number of noise seeds")
-    p.add_argument("--limit", type=int, help="test clips per data set")
+    p.add_argument("--seeds", type=count(1, MAX_SEEDS, WHY_SEEDS), help="number of noise seeds")
+    p.add_argument("--limit", type=count(1), help="test clips per data set")
     p.add_argument("--checkpoint", action="append", metavar="METHOD=CKPT",
                    help="use a trained model for METHOD instead of fitting it (repeatable)")
     p.add_argument("--out", default="mocapbench-results", help="output folder (default: %(default)s)")
     p.add_argument("--markdown", help="also write the table to this file (e.g. leaderboard.md)")
     p.add_argument("--cache", help="cache folder (default: $MOCAPBENCH_CACHE or ~/.cache/mocapbench)")
     p.add_argument("--executor", default="process", choices=["process", "dask", "serial"])
-    p.add_argument("--workers", type=int, help="parallel workers (default: CPU count)")
+    p.add_argument("--workers", type=count(1, MAX_WORKERS, WHY_WORKERS), help="parallel workers (default: CPU count)")
     p.add_argument("--scheduler", help="Dask scheduler address (default: a local cluster on loopback)")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")

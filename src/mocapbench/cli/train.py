@@ -15,9 +15,10 @@ import json
 from pathlib import Path
 from typing import Any, Dict, List
 
+from mocapbench import io as outio
 from mocapbench.errors import MocapbenchError
 
-from ._common import add_data_option, add_param_option, parse_params
+from ._common import MAX_ITERATIONS, WHY_ITERATIONS, add_data_option, add_param_option, count, parse_params, seed_type
 
 try:
     from ._common import apply_data_option
@@ -117,7 +118,7 @@ def run_sweep(args) -> int:
     methods = [(n, _method(n, params, args)) for n in names]  # bad parameters fail before any training
     train, validation = _data(args)
     out_dir = Path(args.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    outio.ensure_dir(out_dir)
     results = []
     for name, method in methods:
         ident = method.identity(train, validation, noise=args.noise, seed=args.seed, dataset=args.dataset)
@@ -130,18 +131,20 @@ def run_sweep(args) -> int:
             result = _train_one(name, method, train, validation, args, path, resume)
         results.append(result)
         print(json.dumps(result), flush=True)
-    (out_dir / "sweep.json").write_text(json.dumps(results, indent=2) + "\n")
+    # sweep.json is the sweep's own record, rewritten by every run of it
+    outio.write_atomic(out_dir / "sweep.json", json.dumps(results, indent=2) + "\n", overwrite=True)
     return 0
 
 
 def _common_options(p) -> None:
     add_param_option(p)
     p.add_argument("--dataset", required=True, help="registered data set or a folder of BVH files")
-    p.add_argument("--iterations", type=int, default=None, help="training iterations (default: the method's)")
+    p.add_argument("--iterations", type=count(1, MAX_ITERATIONS, WHY_ITERATIONS), default=None,
+                   help="training iterations (default: the method's)")
     p.add_argument("--device", default=None, help="auto (CUDA where present), cpu, cuda, cuda:N")
     p.add_argument("--noise", default=None, help="noise model the training windows are corrupted by "
                    "(default: the method's own: paper for the GRUs, train-mix for SmoothNet)")
-    p.add_argument("--seed", type=int, default=0, help="seed of initial weights, windows and noise")
+    p.add_argument("--seed", type=seed_type(), default=0, help="seed of initial weights, windows and noise")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_data_option(p)
 

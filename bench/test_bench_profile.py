@@ -1,0 +1,90 @@
+"""Speed profile of every classical method: frames per second and where the time goes.
+
+Two synthetic 21-joint clips at 120 fps, 5,000 frames and 72,000 frames (10 minutes), under
+the ``paper`` noise (10 % of the entries missing, bursts of outliers). Every registered
+method that is not trained (no ``train_model``) and the chains ``kalman+ik`` and
+``butterworth+ik`` are fitted with their untuned defaults on short synthetic clips, then timed:
+``frames_per_s`` is the clip's frames over the median round (after a warm-up round on the
+short clip). One further, instrumented call splits the time into the shared outlier detector,
+gap filling, the IK solver and the method's own numerics (``core``,
+:func:`mocapbench.profiling.profile_call`); those seconds land in ``extra_info`` and in the
+table printed at the end. Run on one core, with BLAS on one thread, on an otherwise idle
+machine::
+
+    OPENBLAS_NUM_THREADS=1 taskset -c 1 python -m pytest bench/test_bench_profile.py \\
+        --benchmark-only -q -s --benchmark-json=profile.json
+
+``-k 5000`` runs only the short clip. The goal of the speed work is >= 20,000 frames/s for
+every method on the long clip.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocapbench.datasets.registry import load_dataset
+from mocapbench.methods import METHODS, create_method, list_methods
+from mocapbench.noise import corrupt
+from mocapbench.profiling import profile_call
+
+FPS = 120.0
+LENGTHS = (5_000, 72_000)
+GOAL = 20_000
+CHAINS = ("kalman+ik", "butterworth+ik")
+ROWS: dict = {}
+
+
+def _classical():
+    names = []
+    for name in list_methods():
+        cls = getattr(METHODS.get(name), "func", METHODS.get(name))
+        if not getattr(cls, "trainable", False) and name != "identity":
+            names.append(name)
+    return names + [c for c in CHAINS if all(s in list_methods() for s in c.split("+"))]
+
+
+@pytest.fixture(scope="module")
+def train():
+    return load_dataset("synthetic", n_clips=6, seconds=20.0, fps=FPS, seed=1).clips("train")
+
+
+@pytest.fixture(scope="module")
+def samples():
+    out = {}
+    for n in LENGTHS:
+        clip = load_dataset("synthetic", n_clips=3, seconds=n / FPS, fps=FPS, seed=3).clips("test")[0]
+        sample = corrupt(clip, "paper", seed=0)
+        assert clip.n_frames == n and abs((1.0 - np.mean(sample.mask)) - 0.10) < 0.01
+        out[n] = (clip, sample)
+    return out
+
+
+@pytest.fixture(scope="module", autouse=True)
+def table():
+    yield
+    if not ROWS:
+        return
+    print(f"\n{'method':22s} {'frames':>7s} {'frames/s':>10s}  {'detector':>8s} {'fill':>6s} {'ik':>6s} {'core':>6s}")
+    for (name, n), (fps, stages, total) in sorted(ROWS.items()):
+        share = "  ".join(f"{100 * stages[s] / total:5.1f}%" for s in ("detector", "fill", "ik", "core"))
+        flag = "" if fps >= GOAL else "  < goal"
+        print(f"{name:22s} {n:7d} {fps:10,.0f}  {share}{flag}")
+
+
+@pytest.mark.parametrize("n_frames", LENGTHS)
+@pytest.mark.parametrize("name", _classical())
+def test_profile(benchmark, name, n_frames, train, samples):
+    clip, sample = samples[n_frames]
+    model = create_method(name).fit(train, noise="paper", seed=0)
+    args = (sample.noisy, sample.mask, clip.skeleton, clip.fps)
+    short = n_frames <= 10_000
+    out = benchmark.pedantic(model.denoise, args=args, rounds=3 if short else 2, iterations=1,
+                             warmup_rounds=1 if short else 0)
+    assert out.shape == sample.noisy.shape and np.all(np.isfinite(out))
+    prof = profile_call(model.denoise, *args)
+    np.testing.assert_array_equal(prof["result"], out)  # the instrumented call computes the same
+    fps = n_frames / benchmark.stats.stats.median
+    benchmark.extra_info.update(frames=n_frames, frames_per_s=round(fps),
+                                seconds={k: round(v, 4) for k, v in prof["stages"].items()})
+    ROWS[(name, n_frames)] = (fps, prof["stages"], prof["total"])
