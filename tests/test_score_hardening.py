@@ -190,3 +190,26 @@ def test_any_bytes_as_a_prediction_never_traceback(tmp_path, data, keep):
         assert "p.npy" in str(exc) and "\n" not in str(exc)
     else:
         assert arr.dtype.kind == "f" and arr.nbytes <= len(content)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(flips=st.lists(st.tuples(st.integers(0, 10**9), st.integers(0, 255)), min_size=1, max_size=8),
+       cut=st.one_of(st.none(), st.integers(0, 10**9)))
+def test_any_damage_to_a_benchmark_file_never_tracebacks(tmp_path, flips, cut):
+    """A valid benchmark .npz with bytes changed and possibly cut short: a clean load or an
+    InputError naming the file."""
+    folder = tmp_path / "b"
+    _bench(folder)
+    path = folder / "clip.npz"
+    raw = bytearray(path.read_bytes())
+    for at, value in flips:
+        raw[at % len(raw)] = value
+    if cut is not None:
+        raw = raw[: cut % len(raw)]
+    path.write_bytes(bytes(raw))
+    try:
+        data, skeleton = bio.load_npz(path)
+    except InputError as exc:
+        assert "clip.npz" in str(exc) and "\n" not in str(exc)
+    else:
+        assert data["clean"].shape == (T, skeleton.n_joints, 3) and np.isfinite(data["clean"]).all()

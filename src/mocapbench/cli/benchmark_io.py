@@ -90,8 +90,9 @@ def _read_npy_stream(fh, size: int, kinds: str, path, what: str) -> np.ndarray:
         else:
             raise ValueError(f"unsupported .npy format version {version[0]}.{version[1]}")
         offset = fh.tell()
-    except (ValueError, TypeError, SyntaxError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise InputError(f"{what} is not a readable .npy array ({exc})", path=path) from None
+    except Exception as exc:  # noqa: BLE001 - numpy parses the header with ast and tokenize: any of their errors
+        raise InputError(f"{what} is not a readable .npy array ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())[:200]})", path=path) from None
     if dtype.fields is not None or dtype.subdtype is not None or dtype.hasobject:
         raise InputError(f"{what} has the structured dtype {dtype}; a plain numeric array is needed", path=path)
     if dtype.kind not in kinds or dtype.itemsize == 0:
