@@ -2,8 +2,22 @@
 
 A key is the SHA-256 of everything a result depends on (method, parameters, data, noise,
 seed) plus a fingerprint of the source code that computes it, so a changed method, metric,
-noise model or loader invalidates exactly what it touches. Files are written to a temporary
-name and renamed, so an interrupted run never leaves a half-written entry.
+noise model or loader invalidates exactly what it touches.
+
+Layout under the cache root: ``KIND/KEY.json`` for JSON records (scored cells, fit
+timings) and ``KIND/KEY.fit`` for fitted models. Every entry carries the SHA-256 of its
+payload and is checked on every read:
+
+- a JSON record is ``{"sha256": HEX, "value": VALUE}``, the digest taken over VALUE as
+  compact JSON with sorted keys;
+- a fit is one header line ``mocapbench-cache 1 sha256=HEX bytes=N`` followed by the N
+  bytes of a :mod:`mocapbench.fitstate` archive: data only (a ``.npz`` read with
+  ``allow_pickle=False``), never a pickle, so a planted entry cannot run code.
+
+An entry that fails the check (truncated, edited, unreadable, in an older format, or a
+record missing the fields its kind needs) gives one :class:`CacheWarning` naming its path,
+is removed, and counts as a miss, so it is computed again. Writes are atomic
+(:func:`mocapbench.io.write_atomic`), so an interrupted run never leaves a half-written entry.
 """
 
 from __future__ import annotations
@@ -12,10 +26,14 @@ import hashlib
 import inspect
 import json
 import os
-import pickle
 import sys
+import warnings
 from pathlib import Path
-from typing import Any, Iterable, Optional
+from typing import Any, Dict, Iterable, Optional, Tuple
+
+from mocapbench import fitstate
+from mocapbench.errors import MocapbenchError
+from mocapbench.io import write_atomic
 
 
 def stable_hash(obj: Any) -> str:
@@ -78,6 +96,35 @@ def method_modules(method) -> list:
     return module_closure(roots)
 
 
+_MAGIC = b"mocapbench-cache"
+_VERSION = 1
+_HEADER_MAX = 256
+#: Fields a JSON record of a kind must have to be used (the leaderboard's scored cells).
+REQUIRED: Dict[str, Tuple[str, ...]] = {"cells": ("method", "dataset", "noise", "seed", "metrics")}
+
+_warned: set = set()  # (path, content digest, reason) already reported by this process
+
+
+class CacheWarning(UserWarning):
+    """A cache entry failed its check and is computed again."""
+
+
+class CacheError(MocapbenchError):
+    """A cache entry asked for is missing or damaged."""
+
+
+def _digest(data) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _canonical(value: Any) -> bytes:
+    return json.dumps(value, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+
+class _Damaged(Exception):
+    """Why an entry is unusable (internal: turned into a warning and a miss)."""
+
+
 class Cache:
     def __init__(self, root: os.PathLike | str):
         self.root = Path(root)
@@ -85,32 +132,132 @@ class Cache:
     def _path(self, kind: str, key: str, ext: str) -> Path:
         return self.root / kind / f"{key}.{ext}"
 
-    def _write(self, path: Path, data: bytes) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
+    def _write(self, path: Path, data) -> None:
+        write_atomic(path, data, overwrite=True)
 
-    # JSON records (scored cells)
+    def _discard(self, path: Path, reason: str, content: bytes = b"") -> None:
+        """Warn once about a damaged entry (once per path and content) and remove it, so
+        that it is recomputed."""
+        seen = (str(path), _digest(content), reason)
+        if seen not in _warned:
+            _warned.add(seen)
+            warnings.warn(f"{path}: damaged cache entry ({reason}); it is computed again",
+                          CacheWarning, stacklevel=3)
+        try:
+            path.unlink()
+        except OSError:  # a read-only cache: the entry stays a miss for this process
+            pass
+
+    # JSON records (scored cells, fit timings)
     def get_json(self, kind: str, key: str) -> Optional[Any]:
+        """The record, or None when it is missing or fails its check."""
         path = self._path(kind, key, "json")
-        if not path.exists():
+        try:
+            text = path.read_bytes()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            self._discard(path, f"unreadable: {exc.strerror or exc}")
             return None
         try:
-            return json.loads(path.read_text())
-        except (OSError, ValueError):
-            return None  # a corrupt entry is recomputed
+            return self._verify_json(kind, text)
+        except _Damaged as exc:
+            self._discard(path, str(exc), text)
+            return None
+
+    @staticmethod
+    def _verify_json(kind: str, text: bytes) -> Any:
+        try:
+            entry = json.loads(text)
+        except (ValueError, UnicodeDecodeError):
+            raise _Damaged("not JSON: truncated or edited") from None
+        if not isinstance(entry, dict) or set(entry) != {"sha256", "value"}:
+            raise _Damaged("no content hash: written by an older mocapbench, or by hand")
+        value = entry["value"]
+        if entry["sha256"] != _digest(_canonical(value)):
+            raise _Damaged("content does not match its SHA-256: edited or corrupted")
+        need = REQUIRED.get(kind, ())
+        missing = [f for f in need if not isinstance(value, dict) or f not in value]
+        if missing:
+            raise _Damaged(f"missing field(s) {', '.join(missing)}")
+        return value
 
     def put_json(self, kind: str, key: str, value: Any) -> None:
-        self._write(self._path(kind, key, "json"), (json.dumps(value, indent=1) + "\n").encode())
+        body = json.dumps(value, indent=1)
+        digest = _digest(_canonical(json.loads(body)))  # the digest of what a reader will parse
+        self._write(self._path(kind, key, "json"), f'{{"sha256": "{digest}", "value": {body}}}\n')
 
-    # Pickled objects (fitted models). The cache is the user's own, written by this code.
+    # Fitted models, stored as data (mocapbench.fitstate), never pickled.
     def has_object(self, kind: str, key: str) -> bool:
-        return self._path(kind, key, "pkl").exists()
+        """True when a fitted model is stored under ``key`` and passes its check (a damaged
+        one is reported, removed and counts as absent)."""
+        return self._read_object(kind, key) is not None
 
     def get_object(self, kind: str, key: str) -> Any:
-        with open(self._path(kind, key, "pkl"), "rb") as fh:
-            return pickle.load(fh)
+        """The fitted model; :class:`CacheError` when it is missing or damaged (a damaged
+        one is reported and removed, so the next run fits it again)."""
+        path = self._path(kind, key, "fit")
+        payload = self._read_object(kind, key)
+        if payload is None:
+            raise CacheError(f"{path}: no usable cached fit; run again to fit it")
+        try:
+            return fitstate.loads(payload, source=str(path))
+        except fitstate.FitStateError as exc:
+            self._discard(path, str(exc), payload)
+            raise CacheError(f"{path}: damaged cached fit, removed; run again to fit it") from None
+
+    def _read_object(self, kind: str, key: str) -> Optional[bytes]:
+        path = self._path(kind, key, "fit")
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            self._discard(path, f"unreadable: {exc.strerror or exc}")
+            return None
+        try:
+            return self._verify_object(data)
+        except _Damaged as exc:
+            self._discard(path, str(exc), data)
+            return None
+
+    @staticmethod
+    def _verify_object(data: bytes) -> bytes:
+        header, sep, payload = data.partition(b"\n")
+        if not sep or len(header) > _HEADER_MAX:
+            raise _Damaged("no mocapbench-cache header: truncated, or not written by mocapbench")
+        fields = header.split(b" ")
+        if len(fields) != 4 or fields[0] != _MAGIC:
+            raise _Damaged("no mocapbench-cache header: not written by mocapbench")
+        if fields[1] != str(_VERSION).encode():
+            raise _Damaged(f"cache format {fields[1].decode('ascii', 'replace')!r}, this mocapbench writes {_VERSION}")
+        try:
+            digest = fields[2].decode("ascii").removeprefix("sha256=")
+            size = int(fields[3].decode("ascii").removeprefix("bytes="))
+        except (UnicodeDecodeError, ValueError):
+            raise _Damaged("unreadable header") from None
+        if len(payload) != size:
+            raise _Damaged(f"{len(payload)} of {size} bytes: truncated")
+        if _digest(payload) != digest:
+            raise _Damaged("content does not match its SHA-256: edited or corrupted")
+        return payload
 
     def put_object(self, kind: str, key: str, value: Any) -> None:
-        self._write(self._path(kind, key, "pkl"), pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+        """Store a fitted model; :class:`mocapbench.fitstate.FitStateError` when it holds
+        something that is not plain data."""
+        payload = fitstate.dumps(value)
+        header = b"%s %d sha256=%s bytes=%d\n" % (_MAGIC, _VERSION, _digest(payload).encode(), len(payload))
+
+        def write(path: Path) -> None:
+            with open(path, "wb") as fh:
+                fh.write(header)
+                fh.write(payload)
+
+        self._write(self._path(kind, key, "fit"), write)
+        legacy = self._path(kind, key, "pkl")  # a pickle of an older mocapbench: never read, now replaced
+        if legacy.exists():
+            try:
+                legacy.unlink()
+            except OSError:
+                pass
