@@ -128,6 +128,27 @@ def test_every_writer_turns_a_refused_temp_file_into_one_line(tmp_path, capsys, 
     assert _listing(out) == []
 
 
+def test_a_folder_that_cannot_be_created_is_one_line_in_every_writer(tmp_path, capsys, monkeypatch):
+    src = tmp_path / "in.bvh"
+    src.write_text(cmu_style_bvh(n_frames=5))
+    out = tmp_path / "new"
+
+    def refused(self, *a, **k):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(type(out), "mkdir", refused)
+    for argv in (["convert", str(src), str(out / "p.npy")],
+                 ["view", str(src), "-o", str(out / "v.html"), "-q"],
+                 ["denoise", str(src), "-m", "identity", "-o", str(out / "d.bvh"), "-q"],
+                 ["denoise", str(src), str(src.with_name("in2.bvh")), "-m", "identity", "-o", str(out), "-q"],
+                 ["corrupt", "--dataset", "synthetic", "--limit", "1", "--out", str(out)]):
+        src.with_name("in2.bvh").write_text(src.read_text())
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"cannot create folder {out}: Permission denied" in err, err
+    assert not out.exists()
+
+
 def _two(tmp_path):
     a, b = tmp_path / "out.bvh.missing.json", tmp_path / "out.bvh"
     a.write_text("old sidecar")

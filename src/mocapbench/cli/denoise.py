@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
+from mocapbench import io as outio
 from mocapbench.errors import MocapbenchError
 
 from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json, seed_type
@@ -58,7 +59,7 @@ def run(args) -> int:
     if out_is_dir:
         if multi and (out.suffix.lower() == ".bvh" or (out.exists() and not out.is_dir())):
             raise MocapbenchError(f"with several inputs -o names a folder, got {out}")
-        out.mkdir(parents=True, exist_ok=True)
+        outio.ensure_dir(out)
     options = dict(units=args.units, missing_zero=args.missing_zero, detect=args.detect,
                    zero_tol=args.zero_tol, bone_tol=args.bone_tol, jump_tol=args.jump_tol, force=args.force)
 
@@ -86,7 +87,7 @@ def run(args) -> int:
     for path, rel in inputs:
         target = (out / rel).with_suffix(".bvh") if out_is_dir else out
         try:
-            target.parent.mkdir(parents=True, exist_ok=True)
+            outio.ensure_dir(target.parent)
             positions = _positions_for(args.positions, target, multi)
             s = dn.denoise_file(path, target, method, args.method, params=shown, fit=fit, positions=positions,
                                 capture=first if first is not None and not multi else None,
