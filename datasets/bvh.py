@@ -21,7 +21,6 @@ import functools
 import math
 import os
 import re
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -700,12 +699,6 @@ def dumps(bvh: BVH, digits: int = 10) -> str:
     # One C-level formatting call for the whole block.
     row = " ".join([f"%.{digits}g"] * C) + "\n"
     return head + (row * T) % tuple(bvh.motion.ravel().tolist())
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_atomic(path, data: Union[str, bytes], overwrite: bool = False) -> Path:

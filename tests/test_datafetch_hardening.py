@@ -8,7 +8,6 @@ import os
 import socket
 import threading
 import time
-from functools import partial
 
 import pytest
 

@@ -19,7 +19,7 @@ import errno
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 from mocapbench.errors import MocapbenchError
 
