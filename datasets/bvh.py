@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -29,7 +28,7 @@ from typing import Dict, List, Optional, Tuple, Union
 import numpy as np
 
 from mocapbench import io as _io
-from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.errors import InputError
 
 from .kinematics import affine_blocks, euler_entries, euler_to_matrix, fk_affine
 
