@@ -193,7 +193,7 @@ def _warn_scale(name: str, sk, offsets) -> float:
     size = _body_size(sk, offsets, reference_joint(sk))
     warnings.warn(
         f"{name}: no units given; assuming {_UNIT_WORDS[unit]} ({scale:g} m per file unit) from a "
-        f"body size of {size:.4g} file units ({size * scale:.2f} m); pass units=/scale= to choose",
+        f"body size of {size:.4g} file units ({size * scale:.2f} m); pass units= (--units on the command line) to choose",
         stacklevel=3,
     )
     return scale

@@ -74,7 +74,8 @@ def test_score_reports_missing_or_bad_predictions(tmp_path, capsys):
 
 
 def test_evaluate_prints_score_json(capsys):
-    assert main(["evaluate", "--method", "linear-fill", *SMALL, "--noise", "paper", "--seeds", "2", "--limit", "2"]) == 0
+    assert main(["evaluate", "--method", "linear-fill", *SMALL, "--noise", "paper", "--seeds", "2", "--limit", "2",
+                 "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) == {"mean", "clips"} and len(out["clips"]) == 2
     assert out["mean"]["mse"] == pytest.approx(np.mean([c["mse"] for c in out["clips"].values()]))

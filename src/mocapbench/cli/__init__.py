@@ -7,6 +7,7 @@ import argparse
 import importlib
 import pkgutil
 import sys
+import warnings
 from typing import List, Optional
 
 from mocapbench import __version__
@@ -29,12 +30,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warning(command: str):
+    """A ``warnings.showwarning`` that prints ``mocapbench CMD: warning: TEXT`` on one line,
+    without the source line a raw Python warning shows."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        print(f"mocapbench {command}: warning: {text}", file=sys.stderr if file is None else file)
+    return show
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # to record how a result was made
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():  # restores the hook when a test calls main()
+            warnings.showwarning = _one_line_warning(args.command)
+            return int(args.func(args) or 0)
     except MocapbenchError as exc:
         print(f"mocapbench {args.command}: error: {exc}", file=sys.stderr)
         return 2

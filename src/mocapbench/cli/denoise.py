@@ -19,11 +19,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from mocapbench import io as outio
+from mocapbench.datasets import bvh as bvhfile
 from mocapbench.errors import MocapbenchError
+from mocapbench.units import check_units, parse_units
 
 from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json, seed_type
 
@@ -46,12 +49,26 @@ def _positions_for(spec: Optional[str], output: Path, multi: bool) -> Optional[P
     return path
 
 
+def _check_units(path: Path, units) -> None:
+    """Refuse a unit name under which the capture's body is not a person's size; warn about
+    such a number (:func:`mocapbench.units.check_units`)."""
+    if units is None or path.suffix.lower() != ".bvh":
+        return  # detected units, or a file the reader refuses with its own message
+    sk = bvhfile.load_skeleton(path)
+    note = check_units(sk, sk.offsets, units, where=str(path))
+    if note:
+        warnings.warn(note)
+
+
 def run(args) -> int:
     from mocapbench import denoise as dn
 
     apply_data_option(args)
     params = parse_params(args.param)
+    args.units = parse_units(args.units)
     inputs, multi = dn.collect_inputs(args.inputs)
+    if not multi:
+        _check_units(inputs[0][0], args.units)  # before any fit
     out = Path(args.output)
     out_is_dir = multi or out.is_dir() or args.output.endswith(("/", "\\"))
     if not out_is_dir and out.suffix.lower() != ".bvh":
@@ -89,6 +106,8 @@ def run(args) -> int:
         try:
             outio.ensure_dir(target.parent)
             positions = _positions_for(args.positions, target, multi)
+            if multi:
+                _check_units(path, args.units)
             s = dn.denoise_file(path, target, method, args.method, params=shown, fit=fit, positions=positions,
                                 capture=first if first is not None and not multi else None,
                                 protect=[q for q, _ in inputs], **options)
@@ -138,8 +157,9 @@ def register(sub) -> None:
                    help="the detector's temporal threshold in metres (default: 0.04)")
     p.add_argument("--zero-tol", type=float, default=1e-6, metavar="M",
                    help="how close to the origin counts as 'at the origin', metres (default: 1e-6)")
-    p.add_argument("--units", default=None,
-                   help="the file's units: m, cm, mm, in or metres per file unit (default: detected)")
+    p.add_argument("--units", "--scale", default=None, metavar="U",
+                   help="the file's units: m, cm, mm, in or metres per file unit (default: detected); "
+                        "a unit under which the body is not a person's size is refused")
     p.add_argument("--force", action="store_true", help="replace existing outputs (never the input)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
