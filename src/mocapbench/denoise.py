@@ -66,7 +66,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -608,12 +608,14 @@ def denoise_file(source, output, method, method_name: str, *, params: Optional[D
                  fit: Optional[Dict[str, Any]] = None, units=None, positions=None, missing_zero: bool = False,
                  detect: bool = True, zero_tol: float = DEFAULT_ZERO_TOL, bone_tol: float = DEFAULT_BONE_TOL,
                  jump_tol: float = DEFAULT_JUMP_TOL, force: bool = False, sidecar: bool = True,
-                 capture: Optional[Capture] = None, protect: Sequence = ()) -> Dict[str, Any]:
+                 capture: Optional[Capture] = None, protect: Sequence = (),
+                 on_result: Optional[Callable[[Denoised], None]] = None) -> Dict[str, Any]:
     """Denoise one file into ``output`` (its sidecar ``OUTPUT.missing.json`` next to it, and
     ``positions`` if given) and return the summary (see :func:`format_summary`). ``method``
     is prepared (:func:`prepare_method`), ``fit`` the description it returned; ``capture``:
     ``source`` already loaded by :func:`load_capture`; ``protect``: more paths never to write
-    (the other inputs of a run)."""
+    (the other inputs of a run); ``on_result``: called with the :class:`Denoised` result
+    before anything is written."""
     from mocapbench.viewer import sidecar_path
 
     start = time.perf_counter()
@@ -636,6 +638,8 @@ def denoise_file(source, output, method, method_name: str, *, params: Optional[D
             raise InputError(err, path=str(source))
     result = denoise_capture(capture, method, missing_zero=missing_zero, detect=detect, zero_tol=zero_tol,
                              bone_tol=bone_tol, jump_tol=jump_tol)
+    if on_result is not None:
+        on_result(result)
     files: Dict[Path, Union[str, bytes]] = {}
     if sidecar:
         files[sidecar_path(output)] = json.dumps(sidecar_document(result)) + "\n"
