@@ -68,6 +68,7 @@ FIELD_KINDS = {"clean": "f", "noisy": "f", "offsets": "f", "origin": "f", "fps":
 PREDICTION_KINDS = "f"
 _KIND_NAMES = {"f": "real floating", "i": "integer", "u": "integer", "b": "boolean", "U": "text"}
 _ZIP_MAGIC = b"PK\x03\x04"
+_READ_CHUNK = 1 << 20
 _STREAM_ERRORS = (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error)
 
 
@@ -107,13 +108,21 @@ def _read_npy_stream(fh, size: int, kinds: str, path, what: str) -> np.ndarray:
     if nbytes != size - offset:
         raise InputError(f"{what} claims shape {shape} of {dtype} = {nbytes:,} bytes of data, but "
                          f"{max(size - offset, 0):,} follow its header (truncated or damaged)", path=path)
+    # The size is now known to be backed by the file: read straight into the array.
+    out = np.empty(shape, dtype=dtype, order="F" if fortran else "C")
+    view = memoryview(out.reshape(-1, order="A").view(np.uint8))
+    got = 0
     try:
-        raw = fh.read(nbytes)
+        while got < nbytes:
+            n = fh.readinto(view[got:got + _READ_CHUNK])  # bounded: a zip stream slows on huge reads
+            if not n:
+                break
+            got += n
     except _STREAM_ERRORS as exc:
         raise InputError(f"{what} cannot be read ({exc})", path=path) from None
-    if len(raw) != nbytes:
-        raise InputError(f"{what} ends after {len(raw):,} of {nbytes:,} data bytes (truncated)", path=path)
-    return np.frombuffer(raw, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+    if got != nbytes:
+        raise InputError(f"{what} ends after {got:,} of {nbytes:,} data bytes (truncated)", path=path)
+    return out
 
 
 def load_npy(path, kinds: str = PREDICTION_KINDS) -> np.ndarray:
