@@ -12,7 +12,10 @@ of channel values per frame, in the order the channels are declared). Convention
 
 The MOTION block is parsed in bulk (one C-level pass over the whole block, shape checked
 afterwards), so a long file costs the same per frame as a short one. Any defect raises
-:class:`BVHError` naming the file and line; a file is never half-loaded.
+:class:`BVHError` naming the file and line; a file is never half-loaded. Numbers are ASCII
+decimals (no ``nan``, ``inf``, ``1_0`` or other scripts' digits); a value (OFFSET or channel)
+above :data:`MAX_VALUE` in magnitude is refused with its line, and values above
+:data:`HUGE_VALUE` load with one :class:`BVHWarning` naming the first one's line.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from .kinematics import affine_blocks, euler_entries, euler_to_matrix, fk_affine
 
 __all__ = [
     "BVH", "BVHSkeleton", "BVHError", "load", "loads", "load_skeleton", "dumps", "save",
-    "write_atomic", "POSITION_CHANNELS", "ROTATION_CHANNELS",
+    "write_atomic", "POSITION_CHANNELS", "ROTATION_CHANNELS", "BVHWarning", "MAX_VALUE", "HUGE_VALUE",
 ]
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
@@ -45,6 +48,10 @@ _VALID_CHANNELS = frozenset(POSITION_CHANNELS + ROTATION_CHANNELS)
 
 class BVHError(InputError):
     """A malformed BVH file; ``path`` and ``line`` (1-based) say where."""
+
+
+class BVHWarning(UserWarning):
+    """A BVH file that loads but holds suspicious values (see :data:`HUGE_VALUE`)."""
 
 
 # --------------------------------------------------------------------------------------
@@ -315,7 +322,15 @@ def nice_fps(frame_time: float) -> float:
 # Parsing
 # --------------------------------------------------------------------------------------
 _MOTION_RE = re.compile(r"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE)
-_NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+# ASCII digits only: ``\d`` would also match other scripts' digits, which float() takes.
+_NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
+
+#: Largest magnitude a value (OFFSET, position or rotation channel) may have: beyond it the
+#: squared distances of the metrics overflow float64, so such a file is refused with its line.
+MAX_VALUE = 1e150
+#: Values above this magnitude (10 km in centimetres, 2,778 turns in degrees) load, with one
+#: :class:`BVHWarning` per file naming the first such value's line: they are almost surely corrupt.
+HUGE_VALUE = 1e6
 
 
 def _read_text(path) -> str:
@@ -375,18 +390,23 @@ def loads(text: str, path: str = "<string>") -> BVH:
     motion_line = text.count("\n", 0, m.start()) + 1
     n_frames, frame_time, block, block_line = _parse_motion_header(text, m.end(), motion_line, path)
     motion = _parse_motion_block(block, block_line, skeleton.n_channels, n_frames, path)
+    if motion.size and np.abs(motion).max() > HUGE_VALUE:
+        _huge_motion(motion, block, block_line, skeleton, path)
     return BVH(skeleton, motion, frame_time, path=path)
 
 
 def _number(tok: str, what: str, path: str, line: int) -> float:
-    try:
-        value = float(tok)
-    except ValueError:
-        value = None
     # float() also takes "nan", "inf", "1_0" and non-ASCII digits; a BVH number is none of those.
-    if value is None or not math.isfinite(value) or "_" in tok or not tok.isascii():
+    if not _NUMBER_RE.match(tok):
         raise BVHError(f"{what}: {tok!r} is not a number", path=path, line=line)
+    value = float(tok)
+    if not abs(value) <= MAX_VALUE:
+        raise BVHError(f"{what}: {tok!r} is {_too_large(value)}", path=path, line=line)
     return value
+
+
+def _too_large(value: float) -> str:
+    return "not a finite number" if not math.isfinite(value) else f"larger than {MAX_VALUE:g} in magnitude"
 
 
 class _Block:
@@ -415,6 +435,7 @@ def _parse_hierarchy(header: str, path: str) -> BVHSkeleton:
     stack: List[_Block] = []
     pending = None  # (kind, name, line) of a ROOT / JOINT / End Site waiting for its '{'
     started = closed = False
+    huge, huge_count = None, 0  # (line, what, value) of the first OFFSET above HUGE_VALUE
     lines = header.split("\n")
     n = 0
 
@@ -506,6 +527,10 @@ def _parse_hierarchy(header: str, path: str) -> BVHSkeleton:
                 if len(vals) < 3 or any(v in ("{", "}") for v in vals):
                     raise err(f"{what} needs 3 numbers on its line")
                 top.offset = tuple(_number(v, what, path, n) for v in vals)
+                if max(abs(v) for v in top.offset) > HUGE_VALUE:
+                    huge_count += 1
+                    if huge is None:
+                        huge = (n, what, max(top.offset, key=abs))
                 if top.kind != "End Site":
                     offsets[top.joint] = top.offset
                 i += 4
@@ -538,6 +563,8 @@ def _parse_hierarchy(header: str, path: str) -> BVHSkeleton:
                   + (f" (innermost open: {b.name!r})" if b is not outer else ""), last)
     if not names:
         raise err("no ROOT in HIERARCHY", last)
+    if huge is not None:
+        _warn_huge(path, huge[0], f"{huge[1]}: {huge[2]:g}", huge_count)
     return BVHSkeleton(names, np.array(parents), np.array(offsets).reshape(-1, 3), channels, end_sites)
 
 
@@ -612,7 +639,7 @@ def _parse_motion_block(block: str, first_line: int, n_channels: int, n_frames: 
             motion = np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2)
     except ValueError:
         motion = None
-    if motion is None or motion.shape != (n_frames, n_channels) or not np.isfinite(motion).all():
+    if motion is None or motion.shape != (n_frames, n_channels) or not np.abs(motion).max(initial=0.0) <= MAX_VALUE:
         _diagnose_motion(block, first_line, n_channels, n_frames, path)
         raise BVHError("malformed MOTION block", path=path, line=first_line)  # pragma: no cover
     return motion
@@ -633,8 +660,9 @@ def _diagnose_motion(block: str, first_line: int, n_channels: int, n_frames: int
         for col, tok in enumerate(toks, start=1):
             if not _NUMBER_RE.match(tok):
                 raise BVHError(f"value {col} of frame {frames + 1}: {tok!r} is not a number", path=path, line=n)
-            if not np.isfinite(float(tok)):
-                raise BVHError(f"value {col} of frame {frames + 1}: {tok!r} is not a finite number", path=path, line=n)
+            if not abs(float(tok)) <= MAX_VALUE:
+                raise BVHError(f"value {col} of frame {frames + 1}: {tok!r} is {_too_large(float(tok))}",
+                               path=path, line=n)
         if len(toks) != n_channels:
             truncated = n == first_line + len(lines) - 1 or all(not rest.strip() for rest in lines[n - first_line + 1:])
             what = "truncated MOTION block: " if truncated and len(toks) < n_channels else ""
@@ -645,6 +673,29 @@ def _diagnose_motion(block: str, first_line: int, n_channels: int, n_frames: int
     if frames < n_frames:
         raise BVHError(f"truncated MOTION block: Frames: {n_frames} but only {frames} lines of values",
                        path=path, line=last_data_line + 1)
+
+
+def _warn_huge(path: str, line: int, what: str, count: int) -> None:
+    more = f" ({count} such values in the file)" if count > 1 else ""
+    warnings.warn(BVHWarning(f"{path}:{line}: {what} exceeds {HUGE_VALUE:g} in magnitude{more}; "
+                             "the file is probably corrupt"), stacklevel=3)
+
+
+def _huge_motion(motion: np.ndarray, block: str, first_line: int, skeleton: BVHSkeleton, path: str) -> None:
+    """Warn about MOTION values above HUGE_VALUE, naming the first one's line and channel
+    (the slow path: only for files that hold such values)."""
+    big = np.abs(motion) > HUGE_VALUE
+    row, col = divmod(int(np.flatnonzero(big)[0]), motion.shape[1])
+    joint = int(np.searchsorted(skeleton.channel_starts, col, side="right")) - 1
+    channel = skeleton.channels[joint][col - int(skeleton.channel_starts[joint])]
+    seen = -1
+    for n, line in enumerate(block.split("\n"), start=first_line):
+        if line.strip():
+            seen += 1
+            if seen == row:
+                break
+    what = f"value {col + 1} of frame {row + 1} ({skeleton.names[joint]} {channel}): {motion[row, col]:g}"
+    _warn_huge(path, n, what, int(big.sum()))
 
 
 # --------------------------------------------------------------------------------------
@@ -671,12 +722,17 @@ def dumps(bvh: BVH, digits: int = 10) -> str:
     # opens joint j, a str is a finished piece of text (a joint's End Sites and its '}').
     stack: List[Union[int, str]] = [0]
     depth = {0: 0}
+    order: List[int] = []  # joints as written: must be 0, 1, 2, ... (the motion columns' order)
     while stack:
         item = stack.pop()
         if isinstance(item, str):
             out.append(item)
             continue
         j = item
+        if j != len(order):
+            raise ValueError(f"joint {sk.names[j]!r} is not in depth-first file order (BVH writes each joint's "
+                             "children right after it); reorder the skeleton and its motion columns first")
+        order.append(j)
         ind = "\t" * depth[j]
         out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {sk.names[j]}")
         out.append(f"{ind}{{")
