@@ -191,3 +191,21 @@ def test_truncated_checkpoint_and_failed_save_keep_the_old_file(tmp_path, monkey
         ck.save_checkpoint(path, {"a": 2}, {"w": torch.zeros(3)})
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pt", "t.pt"]
+
+
+@pytest.mark.parametrize("content, words", [(b"", "empty file"), (b"PK\x03\x04rest", "zip archive"),
+                                            (None, "above the")])
+def test_view_missing_masks_are_read_safely(tmp_path, capsys, content, words):
+    src = tmp_path / "a.bvh"
+    src.write_text(cmu_style_bvh(n_frames=4))
+    mask = tmp_path / "m.npy"
+    if content is None:  # a header claiming 45 TiB
+        buf = __import__("io").BytesIO()
+        np.lib.format.write_array_header_1_0(buf, {"descr": "|b1", "fortran_order": False,
+                                                   "shape": (5_000_000, 9_000_000_000)})
+        content = buf.getvalue()
+    mask.write_bytes(content)
+    assert main(["view", str(src), "-o", str(tmp_path / "v.html"), "--missing", str(mask)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot read the missing-joint mask" in err and words in err, err
+    assert str(mask) in err

@@ -54,6 +54,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from mocapbench import io as outio
+from mocapbench.arrays import load_npy
 from mocapbench.errors import InputError, MocapbenchError
 
 __all__ = [
@@ -134,12 +135,10 @@ def read_missing_npy(path, n_frames: int, body_names: Sequence[str], clip: str =
     """(T, J) bool from an ``.npy`` holding a (T, J) boolean (or 0/1) array for the body
     joints ``body_names``; any other shape or content is an :class:`InputError`."""
     path = str(path)
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read the missing-joint mask: {exc}", path=path) from None
-    if not isinstance(arr, np.ndarray):
-        raise InputError("expected one (T, J) array, found an archive of several", path=path)
+    try:  # sizes and dtype checked before anything is allocated
+        arr = load_npy(path, kinds="biuf")
+    except InputError as exc:
+        raise InputError(f"cannot read the missing-joint mask: {exc.message}", path=path) from None
     want = (n_frames, len(body_names))
     if arr.shape != want:
         raise InputError(

@@ -5,16 +5,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import zipfile
-import zlib
 from pathlib import Path
 from typing import Dict
 
 import numpy as np
-from numpy.lib import format as npformat
 
 from mocapbench import io as outio
+from mocapbench.arrays import load_npy, read_npz_arrays
 from mocapbench.errors import InputError, MocapbenchError
 
 from ._common import add_data_option, apply_data_option, count, print_json, seed_type
@@ -58,101 +55,12 @@ def run_corrupt(args) -> int:
     return 0
 
 
-# -- reading: sizes checked against the file before anything is allocated ----------------
-#: The largest array ``score`` reads (a float64 (T, J, 3) clip of 1 M frames x 100 joints is
-#: 2.4 GB); a header claiming more is refused before any memory is taken.
-MAX_ARRAY_BYTES = 4 << 30
-#: numpy dtype kinds each benchmark array may have ("f" float, "iu" integer, "b" bool, "U" text).
+#: numpy dtype kinds each benchmark array may have ("f" float, "iu" integer, "b" bool, "U" text;
+#: see :mod:`mocapbench.arrays`).
 FIELD_KINDS = {"clean": "f", "noisy": "f", "offsets": "f", "origin": "f", "fps": "fiu", "mask": "b",
                "parents": "iu", "root": "iu", "joint_names": "U"}
+#: Predictions: real floating arrays only (bool, complex or integer ones are refused).
 PREDICTION_KINDS = "f"
-_KIND_NAMES = {"f": "real floating", "i": "integer", "u": "integer", "b": "boolean", "U": "text"}
-_ZIP_MAGIC = b"PK\x03\x04"
-_READ_CHUNK = 1 << 20
-_STREAM_ERRORS = (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error)
-
-
-def _read_npy_stream(fh, size: int, kinds: str, path, what: str) -> np.ndarray:
-    """One ``.npy`` array from an open binary stream of ``size`` bytes: magic, header, a
-    plain dtype of one of ``kinds``, and a data size that the stream really holds, all
-    checked before the data is read."""
-    if size == 0:
-        raise InputError(f"{what} is an empty file (0 bytes), not a .npy array", path=path)
-    start = fh.read(len(_ZIP_MAGIC))
-    if start == _ZIP_MAGIC:
-        raise InputError(f"{what} is a zip archive (an .npz?), not a .npy array", path=path)
-    try:
-        fh.seek(0)
-        version = npformat.read_magic(fh)
-        if version == (1, 0):
-            shape, fortran, dtype = npformat.read_array_header_1_0(fh)
-        elif version == (2, 0):
-            shape, fortran, dtype = npformat.read_array_header_2_0(fh)
-        else:
-            raise ValueError(f"unsupported .npy format version {version[0]}.{version[1]}")
-        offset = fh.tell()
-    except Exception as exc:  # noqa: BLE001 - numpy parses the header with ast and tokenize: any of their errors
-        raise InputError(f"{what} is not a readable .npy array ({type(exc).__name__}: "
-                         f"{' '.join(str(exc).split())[:200]})", path=path) from None
-    if dtype.fields is not None or dtype.subdtype is not None or dtype.hasobject:
-        raise InputError(f"{what} has the structured dtype {dtype}; a plain numeric array is needed", path=path)
-    if dtype.kind not in kinds or dtype.itemsize == 0:
-        wanted = " or ".join(sorted({_KIND_NAMES[k] for k in kinds}))
-        raise InputError(f"{what} has dtype {dtype} ({dtype.kind!r}); {wanted} values are needed", path=path)
-    if any(int(n) < 0 for n in shape):
-        raise InputError(f"{what} claims the negative shape {shape}", path=path)
-    nbytes = math.prod(int(n) for n in shape) * dtype.itemsize
-    if nbytes > MAX_ARRAY_BYTES:
-        raise InputError(f"{what} claims shape {shape} of {dtype} = {nbytes:,} bytes, above the "
-                         f"{MAX_ARRAY_BYTES:,}-byte limit of one array; refused before reading", path=path)
-    if nbytes != size - offset:
-        raise InputError(f"{what} claims shape {shape} of {dtype} = {nbytes:,} bytes of data, but "
-                         f"{max(size - offset, 0):,} follow its header (truncated or damaged)", path=path)
-    # The size is now known to be backed by the file: read straight into the array.
-    out = np.empty(shape, dtype=dtype, order="F" if fortran else "C")
-    view = memoryview(out.reshape(-1, order="A").view(np.uint8))
-    got = 0
-    try:
-        while got < nbytes:
-            n = fh.readinto(view[got:got + _READ_CHUNK])  # bounded: a zip stream slows on huge reads
-            if not n:
-                break
-            got += n
-    except _STREAM_ERRORS as exc:
-        raise InputError(f"{what} cannot be read ({exc})", path=path) from None
-    if got != nbytes:
-        raise InputError(f"{what} ends after {got:,} of {nbytes:,} data bytes (truncated)", path=path)
-    return out
-
-
-def load_npy(path, kinds: str = PREDICTION_KINDS) -> np.ndarray:
-    """A ``.npy`` array, checked before allocation (see :func:`_read_npy_stream`)."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            return _read_npy_stream(fh, os.fstat(fh.fileno()).st_size, kinds, path, "the file")
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
-
-
-def read_npz_arrays(path, fields=FIELD_KINDS) -> Dict[str, np.ndarray]:
-    """The arrays named in ``fields`` ({name: dtype kinds}) of an ``.npz``; others are skipped."""
-    path = Path(path)
-    data: Dict[str, np.ndarray] = {}
-    try:
-        with zipfile.ZipFile(path) as zf:
-            for info in zf.infolist():
-                name = info.filename[:-4] if info.filename.endswith(".npy") else None
-                if name not in fields:
-                    continue
-                with zf.open(info) as fh:
-                    data[name] = _read_npy_stream(fh, info.file_size, fields[name], path, f"array {name!r}")
-    except InputError:
-        raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, RuntimeError,
-            *_STREAM_ERRORS) as exc:
-        raise InputError(f"not a readable .npz ({type(exc).__name__}: {exc})", path=path) from None
-    return data
 
 
 def _check_benchmark(data: Dict[str, np.ndarray], path: Path) -> None:
@@ -187,7 +95,7 @@ def load_npz(path: Path):
     from mocapbench.datasets.skeleton import Skeleton
 
     path = Path(path)
-    data = read_npz_arrays(path)
+    data = read_npz_arrays(path, FIELD_KINDS)
     missing = [k for k in ("clean", "parents", "root", "joint_names") if k not in data]
     if missing:
         raise InputError(f"missing arrays {missing}", path=path)
@@ -215,7 +123,7 @@ def score_dir(bench_dir: Path, pred_dir: Path):
         pred_path = pred_dir / f"{f.stem}.npy"
         if not pred_path.is_file():
             raise MocapbenchError(f"no prediction for clip {f.stem!r}: expected {pred_path}")
-        pred = load_npy(pred_path)
+        pred = load_npy(pred_path, PREDICTION_KINDS)
         try:
             scores = score_arrays(data["clean"], pred, skeleton)
         except MocapbenchError as exc:
