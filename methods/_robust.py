@@ -68,6 +68,7 @@ from mocapbench.validation import check_fps, check_positions
 
 MAD_TO_SIGMA = 1.4826  # the MAD of a Gaussian times this is its standard deviation
 SHARE_WEIGHT = 0.5  # < 1: in the bone attribution the share of broken bones only breaks ties
+LINE_BLOCK = 2048  # frames per block of the temporal line tests (temporaries stay in cache)
 
 
 def _check(x, mask, skeleton, fps):
@@ -89,8 +90,10 @@ class _Bones:
         self.canonical = np.asarray(skeleton.bone_lengths, dtype=np.float64)[self.child]
         n_joints = mask.shape[1]
         # The root's row is a displacement: the root itself sits at the origin.
-        par_pos = np.where((self.par == root)[None, :, None], 0.0, x[:, self.par])
-        self.length = np.sqrt(np.einsum("tbc,tbc->tb", x[:, self.child] - par_pos, x[:, self.child] - par_pos))
+        par_pos = x.take(self.par, axis=1)
+        par_pos[:, self.par == root] = 0.0
+        diff = np.subtract(x.take(self.child, axis=1), par_pos, out=par_pos)
+        self.length = np.sqrt(np.einsum("tbc,tbc->tb", diff, diff))
         self.seen = mask[:, self.child] & (mask[:, self.par] | (self.par == root)[None, :])
         inc = np.zeros((len(self.child), n_joints))
         inc[np.arange(len(self.child)), self.child] = 1.0
@@ -202,6 +205,14 @@ def _neighbours(base: np.ndarray):
     return prev1, prev2, next1, next2
 
 
+def x_minus_line(x: np.ndarray, xi: np.ndarray, xk: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``x - (xi + (xk - xi) * w[..., None])``, with one temporary."""
+    out = np.subtract(xk, xi)
+    out *= w[..., None]
+    out += xi
+    return np.subtract(x, out, out=out)
+
+
 class _LineTests:
     """Distances of every sample from lines through its neighbours (entries of ``base``).
 
@@ -216,43 +227,47 @@ class _LineTests:
 
     def __init__(self, x: np.ndarray, base: np.ndarray, directions: Sequence[str], max_gap_scale: float):
         n_frames, n_joints = base.shape
-        t = np.arange(n_frames)[:, None]
-        flat = x.reshape(n_frames * n_joints, 3)
-        cols = np.arange(n_joints)[None, :]
         prev1, prev2, next1, next2 = _neighbours(base)
-
-        def at(i):
-            return flat[np.clip(i, 0, n_frames - 1) * n_joints + cols]
-
-        cache = {}
-
-        def get(name, i):
-            if name not in cache:
-                cache[name] = at(i)
-            return cache[name]
-
-        self.dist, self.ok = {}, {}
-        self.centre_resid = None
+        lines = {"forward": (prev1, prev2), "backward": (next1, next2), "centre": (prev1, next1)}
         for d in directions:
-            if d == "forward":
-                i, k, ni, nk = prev1, prev2, "p1", "p2"
-                scale, ok = (t - prev1) * (t - prev2) / 2.0, prev2 >= 0
-            elif d == "backward":
-                i, k, ni, nk = next1, next2, "n1", "n2"
-                scale, ok = (next1 - t) * (next2 - t) / 2.0, next2 < n_frames
-            elif d == "centre":
-                i, k, ni, nk = prev1, next1, "p1", "n1"
-                scale, ok = (t - prev1) * (next1 - t) * 1.0, (prev1 >= 0) & (next1 < n_frames)
-            else:
+            if d not in lines:
                 raise ValueError(f"unknown direction {d!r}")
-            xi, xk = get(ni, i), get(nk, k)
-            w = (t - i) / np.where(k != i, k - i, 1)
-            resid = x - (xi + (xk - xi) * w[..., None])
-            scale = np.clip(scale, 1.0, max_gap_scale)
-            self.dist[d] = np.sqrt(np.einsum("tjc,tjc->tj", resid, resid)) / scale
-            self.ok[d] = ok
-            if d == "centre":
-                self.centre_resid = resid / scale[..., None]
+        ok = {"forward": prev2 >= 0, "backward": next2 < n_frames, "centre": (prev1 >= 0) & (next1 < n_frames)}
+        self.ok = {d: ok[d] for d in directions}
+        self.dist = {d: np.empty((n_frames, n_joints)) for d in directions}
+        self.centre_resid = np.empty((n_frames, n_joints, 3)) if "centre" in directions else None
+        cols = np.arange(n_joints)[None, :]
+        flat = x.reshape(n_frames * n_joints, 3)
+        # Block over frames: every entry's lines depend on its own neighbours only, and the
+        # temporaries of a block stay in cache.
+        for lo in range(0, n_frames, LINE_BLOCK):
+            hi = min(n_frames, lo + LINE_BLOCK)
+            t = np.arange(lo, hi)[:, None]
+            xb = x[lo:hi]
+            near = {}
+
+            def at(i):
+                key = id(i)
+                if key not in near:
+                    near[key] = flat.take(np.clip(i[lo:hi], 0, n_frames - 1) * n_joints + cols, axis=0)
+                return near[key]
+
+            for d in directions:
+                i_all, k_all = lines[d]
+                i, k = i_all[lo:hi], k_all[lo:hi]
+                if d == "forward":
+                    scale = (t - i) * (t - k) / 2.0
+                elif d == "backward":
+                    scale = (i - t) * (k - t) / 2.0
+                else:
+                    scale = (t - i) * (k - t) * 1.0
+                xi, xk = at(i_all), at(k_all)
+                w = (t - i) / np.where(k != i, k - i, 1)
+                resid = x_minus_line(xb, xi, xk, w)
+                scale = np.clip(scale, 1.0, max_gap_scale)
+                np.divide(np.sqrt(np.einsum("tjc,tjc->tj", resid, resid)), scale, out=self.dist[d][lo:hi])
+                if d == "centre":
+                    np.divide(resid, scale[..., None], out=self.centre_resid[lo:hi])
 
     def all_exceed(self, thr) -> np.ndarray:
         """Where every available test exceeds ``thr`` (scalar or (J,)), and one at least exists."""
