@@ -34,7 +34,7 @@ def _report(benchmark):
     benchmark.extra_info["frames_per_s"] = round(T / benchmark.stats.stats.median)
 
 
-@pytest.mark.parametrize("cutoff", [5.0, None], ids=["ik", "ik-per-frame"])
+@pytest.mark.parametrize("cutoff", [5.0, 0.0], ids=["ik", "ik-per-frame"])  # 0: no temporal track
 def test_ik_denoise(benchmark, sample, cutoff):
     s, skeleton = sample
     method = IK(cutoff_hz=cutoff)
