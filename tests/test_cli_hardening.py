@@ -193,7 +193,7 @@ def test_truncated_checkpoint_and_failed_save_keep_the_old_file(tmp_path, monkey
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pt", "t.pt"]
 
 
-@pytest.mark.parametrize("content, words", [(b"", "empty file"), (b"PK\x03\x04rest", "zip archive"),
+@pytest.mark.parametrize("content, words", [(b"", "is empty (0 bytes)"), (b"PK\x03\x04rest", "zip archive"),
                                             (None, "above the")])
 def test_view_missing_masks_are_read_safely(tmp_path, capsys, content, words):
     src = tmp_path / "a.bvh"

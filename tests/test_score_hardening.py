@@ -63,7 +63,7 @@ def test_a_good_prediction_scores_in_strict_json(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("content, words", [
-    (b"", "empty file (0 bytes)"),
+    (b"", "the file is empty (0 bytes)"),
     (b"\x93NUMPY", "not a readable .npy array"),
     (b"garbage that is not numpy", "not a readable .npy array"),
     (_npy_with_header((5_000_000, 1_000_000, 1_000)), "above the"),  # 45 TiB claimed by 128 bytes

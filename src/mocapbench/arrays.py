@@ -39,7 +39,7 @@ def read_npy_stream(fh, size: int, kinds: str, path, what: str) -> np.ndarray:
     plain dtype of one of ``kinds``, and a data size that the stream really holds, all
     checked before the data is read."""
     if size == 0:
-        raise InputError(f"{what} is an empty file (0 bytes), not a .npy array", path=path)
+        raise InputError(f"{what} is empty (0 bytes), not a .npy array", path=path)
     start = fh.read(len(_ZIP_MAGIC))
     if start == _ZIP_MAGIC:
         raise InputError(f"{what} is a zip archive (an .npz?), not a .npy array", path=path)
