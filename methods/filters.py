@@ -666,7 +666,9 @@ class OneEuro(_CausalFilter):
     def candidate_estimator(self, noisy, mask, skeleton, fps):
         self._check_params()
         filled, first, fps = self._prepared(noisy, mask, skeleton, fps)  # no searched value changes it
-        return lambda p: _finish(self._run(filled, first, fps, float(p["min_cutoff"]), float(p["beta"])), skeleton)
+        fixed = {k: self.resolved(k) for k in self.search_space}
+        return lambda p: _finish(self._run(filled, first, fps, *(float({**fixed, **p}[k]) for k in ("min_cutoff", "beta"))),
+                                 skeleton)
 
 
 class _SosStep:

@@ -21,6 +21,9 @@ from mocapbench.methods._gapfill import (
     smooth_weighted,
     smoothing_lambda,
 )
+from mocapbench.tuning import Budget, tune
+from mocapbench.noise import corrupt
+from mocapbench.metrics import mse
 from mocapbench.methods.conformance import FPS, parametrize_with_checks, toy_clip, toy_sample, toy_skeleton
 from mocapbench.methods.filters import (
     CUTOFF_GRID,
@@ -373,33 +376,43 @@ def test_root_frame_zero_is_the_representations_zero(name):
     assert np.all(out[0, 0] == 0.0)
 
 
-def test_butterworth_fit_picks_the_cutoff_on_validation_clips():
+def test_tuner_picks_the_butterworth_cutoff_by_validation_mse():
     m = Butterworth()
     before = m.denoise(*toy_sample(3)[1:], toy_skeleton(), FPS)
     np.testing.assert_array_equal(before, Butterworth(cutoff=6.0).denoise(*toy_sample(3)[1:], toy_skeleton(), FPS))
     train = [toy_clip(s, name=f"train{s}") for s in range(2)]
     val = [toy_clip(20 + s, name=f"val{s}") for s in range(2)]
-    assert m.fit(train, val, noise="paper", seed=1) is m
-    assert sorted(m.validation_scores_) == sorted(CUTOFF_GRID)
-    assert m.cutoff_ == min(m.validation_scores_, key=m.validation_scores_.get)
-    assert m.cutoff is None  # the parameter is not changed by fitting
-    # A given cutoff is used as it is: nothing to fit.
-    fixed = Butterworth(cutoff=4.0).fit(train, val, noise="paper", seed=1)
-    assert not hasattr(fixed, "cutoff_") and fixed.validation_scores_ == {}
-    # Without validation clips the default stays.
-    assert Butterworth().fit(train, [], noise="paper").cutoff_ == 6.0
+    budget = Budget(rounds=1, candidates=len(CUTOFF_GRID) + 1)
+    tuned = tune(Butterworth(), train, val, noise="paper", seed=1, budget=budget)
+    scores = {p["cutoff"]: v for p, v in tuned.tuning_["stages"][0]["scores"]}
+    assert sorted(scores) == sorted(CUTOFF_GRID)  # 6 Hz (the start) is in the grid: scored once
+    assert tuned.cutoff == min(scores, key=scores.get)
+    # The scores are the registry's mse, each validation clip counting once.
+    samples = [corrupt(c, "paper", 1) for c in val]
+    expected = np.mean([mse(s.clean, Butterworth(cutoff=4.0).denoise(s.noisy, s.mask, toy_skeleton(), FPS))
+                        for s in samples])
+    assert scores[4.0] == pytest.approx(expected, rel=1e-12)
+    # A given cutoff is used as it is: nothing to tune.
+    fixed = tune(Butterworth(cutoff=4.0), train, val, noise="paper", seed=1)
+    assert fixed.cutoff == 4.0 and fixed.tuning_["stages"][0]["tuned"] is False
+    # Without validation clips the default is used, and the record says so.
+    plain = tune(Butterworth(), train, [], noise="paper")
+    assert plain.cutoff == 6.0 and "no validation" in plain.tuning_["stages"][0]["note"]
 
 
-def test_causal_fits_choose_from_their_grids():
+def test_causal_filters_are_tuned_over_their_spaces():
     train = [toy_clip(0)]
     val = [toy_clip(30, name="v")]
-    bc = ButterworthCausal().fit(train, val, noise="paper", seed=0)
-    assert bc.cutoff_ in CUTOFF_GRID and len(bc.validation_scores_) == len(CUTOFF_GRID)
-    oe = OneEuro(search_min_cutoff=(1.0, 4.0), search_beta=(0.0, 5.0)).fit(train, val, noise="paper", seed=0)
-    assert (oe.min_cutoff_, oe.beta_) == min(oe.validation_scores_, key=oe.validation_scores_.get)
-    assert len(oe.validation_scores_) == 4
-    half = OneEuro(min_cutoff=2.0, search_beta=(0.0, 5.0)).fit(train, val, noise="paper", seed=0)
-    assert half.min_cutoff_ == 2.0 and {k[0] for k in half.validation_scores_} == {2.0}
+    bc = tune(ButterworthCausal(), train, val, noise="paper", seed=0)
+    assert bc.cutoff in CUTOFF_GRID
+    oe = tune(OneEuro(), train, val, noise="paper", seed=0, budget=Budget(rounds=2, candidates=100))
+    record = oe.tuning_["stages"][0]
+    best = min(record["scores"], key=lambda ps: ps[1])
+    assert (oe.min_cutoff, oe.beta) == (best[0]["min_cutoff"], best[0]["beta"])
+    half = tune(OneEuro(min_cutoff=2.0), train, val, noise="paper", seed=0)
+    assert half.min_cutoff == 2.0 and {p["beta"] for p, _ in half.tuning_["stages"][0]["scores"]} <= set(
+        OneEuro.search_space["beta"])
+    assert all(set(p) == {"beta"} for p, _ in half.tuning_["stages"][0]["scores"])
 
 
 def test_outlier_rejection_is_what_beats_smearing():

@@ -1,6 +1,5 @@
 """The bone-length-constrained IK denoiser ``ik`` and its solver."""
 
-import warnings
 
 import numpy as np
 import pytest
@@ -8,13 +7,14 @@ from scipy.spatial.transform import Rotation
 
 from mocapbench.datasets.synthetic import SyntheticDataset
 from mocapbench.errors import InputError
-from mocapbench.methods import create_method
+from mocapbench.methods import RegistryError, create_method
+from mocapbench.tuning import tune
 from mocapbench.methods import _ik_solver as solver
 from mocapbench.methods._rotations import exp_so3, kabsch, log_so3, orthonormalize, rotation_between
-from mocapbench.methods.conformance import CHECKS, check_method, check_params_roundtrip, toy_clip, toy_sample, toy_skeleton
+from mocapbench.methods.conformance import check_method, check_params_roundtrip, toy_clip, toy_sample, toy_skeleton
+from mocapbench.metrics import mse as _mse
 from mocapbench.methods.ik import (
     IK,
-    _mse,
     robust_weights,
     root_row,
     second_difference_gram,
@@ -242,9 +242,8 @@ def test_ik_passes_the_conformance_check():
 
 def test_chain_with_ik_passes_the_conformance_check():
     """``linear-fill+ik``: ik as a later stage sees the earlier output with a full mask."""
-    chain = create_method("linear-fill+ik", **{"ik.tune": False})
-    for check in CHECKS:
-        check(chain)
+    chain = create_method("linear-fill+ik", **{"ik.scale": 0.02, "ik.cutoff_hz": 5.0})
+    assert check_method(chain) == ["check_causal"]  # offline: the causality check does not apply
     clean, noisy, mask = toy_sample(0)
     out = chain.denoise_full(noisy, mask, toy_skeleton(), FPS)
     assert set(out) == {"positions", "rotations", "weights"}
@@ -292,19 +291,17 @@ def test_denoise_full_and_the_root_row():
         root_row(spiky, np.ones(len(spiky), bool), "smooth")
 
 
-def test_fit_tunes_on_validation_only_and_keeps_defaults_without_noise_model():
+def test_tuner_chooses_scale_and_cutoff_from_the_search_space():
     train = [toy_clip(s, name=f"train{s}") for s in range(2)]
     val = [toy_clip(10, name="val0")]
-    m = IK()
-    assert m.fit(train, val, noise="paper", seed=0) is m
-    assert m.scale_ in IK.GRID_SCALE and m.cutoff_hz_ in IK.GRID_CUTOFF
-    again = IK().fit(train, val, noise="paper", seed=0)
-    assert (again.scale_, again.cutoff_hz_) == (m.scale_, m.cutoff_hz_)
-    assert IK().fit(train, [], noise="paper").scale_ == IK().scale  # nothing to tune on
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        kept = IK(scale=0.05).fit(train, val, noise="no-such-noise")
-    assert kept.scale_ == 0.05 and any("unavailable" in str(w.message) for w in caught)
+    m = tune(IK(), train, val, noise="paper", seed=0)
+    assert m.scale in IK.search_space["scale"] and m.cutoff_hz in IK.search_space["cutoff_hz"]
+    again = tune(IK(), train, val, noise="paper", seed=0)
+    assert (again.scale, again.cutoff_hz) == (m.scale, m.cutoff_hz)
+    untuned = tune(IK(), train, [], noise="paper")
+    assert (untuned.scale, untuned.cutoff_hz) == (0.02, 5.0)  # param_defaults
+    with pytest.raises(RegistryError):
+        tune(IK(scale=None), train, val, noise="no-such-noise")  # an unknown noise is an error, as for every method
 
 
 def test_bad_input_raises_input_error():

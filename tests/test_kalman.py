@@ -11,6 +11,7 @@ from mocapbench.errors import InputError
 from mocapbench.methods import _kalman_core as core
 from mocapbench.methods import create_method
 from mocapbench.methods import kalman as kalman_mod
+from mocapbench.tuning import tune
 from mocapbench.methods.conformance import FPS, parametrize_with_checks, toy_clip, toy_sample, toy_skeleton
 from mocapbench.metrics import mse
 
@@ -366,19 +367,22 @@ def test_beats_identity_on_toy_data(name):
         assert mse(clean, out) < 0.2 * identity
 
 
-def test_fit_sets_trailing_underscore_values_and_keeps_given_ones():
+def test_fit_learns_the_process_noise_and_the_tuner_keeps_given_values():
     m = create_method("kalman")
     assert not hasattr(m, "process_noise_")
     clean, noisy, mask = toy_sample(0)
     before = m.denoise(noisy, mask, toy_skeleton(), FPS)  # documented defaults before a fit
     assert before.shape == noisy.shape
-    m = _fitted("kalman", gate=0.99, outlier_noise=None)
+    train = [toy_clip(s, name=f"train{s}") for s in range(2)]
+    val = [toy_clip(10, name="val0")]
+    m = tune(create_method("kalman", gate=0.99, outlier_noise="drop"), train, val, noise="paper", seed=0)
     assert m.process_noise_.shape == (toy_skeleton().n_joints,) and np.all(m.process_noise_ > 0)
-    assert m.measurement_noise_ in kalman_mod.R_GRID and m.robust_ in (True, False)
-    assert not hasattr(m, "gate_") and not hasattr(m, "outlier_noise_")
-    assert {key[3] for key in m.search_} == {0.99} and {key[1] for key in m.search_} == {None}
-    assert min(m.search_.values()) == m.search_[(m.robust_, None, m.measurement_noise_, 0.99)]
-    assert m.get_params()["gate"] == 0.99
+    assert m.measurement_noise in kalman_mod.SEARCH_SPACE["measurement_noise"] and m.robust in (True, False)
+    record = m.tuning_["stages"][0]
+    assert all(set(p) == {"robust", "measurement_noise"} for p, _ in record["scores"])
+    best = min(record["scores"], key=lambda ps: ps[1])[0]
+    assert (m.robust, m.measurement_noise) == (best["robust"], best["measurement_noise"])
+    assert m.get_params()["gate"] == 0.99 and m.get_params()["outlier_noise"] == "drop"
 
 
 def test_process_noise_fit_is_per_joint_and_uses_the_root_displacement():

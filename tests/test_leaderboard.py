@@ -6,6 +6,9 @@ import pytest
 from mocapbench import gate, leaderboard, tables
 from mocapbench.cli import main
 from mocapbench.leaderboard import Config
+from mocapbench.results import dumps, load_results
+
+REF = "butterworth[cutoff=6.0]"  # the headline's fixed reference row, added to every run
 
 SMALL = {"synthetic": {"n_clips": 6, "seconds": 2.0}}
 
@@ -44,11 +47,12 @@ def first_run(run_dir):
 
 
 def test_results_schema(first_run):
-    assert first_run["schema"] == 1
+    assert first_run["schema"] == 2
     recs = first_run["records"]
-    assert {(r["method"], r["seed"]) for r in recs} == {(m, s) for m in ("identity", "linear-fill") for s in (0, 1)}
+    assert {(r["label"], r["seed"]) for r in recs} == {(m, s) for m in ("identity", "linear-fill", REF) for s in (0, 1)}
     for r in recs:
-        for key in ("method", "params", "dataset", "train_dataset", "noise", "seed", "causal", "fps", "metrics"):
+        for key in ("protocol", "method", "label", "params", "dataset", "train_dataset", "noise", "scenario",
+                    "severity", "fit_noise", "seed", "causal", "fps", "metrics", "tuned"):
             assert key in r
         assert {"mse", "ble", "grad"} <= set(r["metrics"])
         # the record's mean is the mean over its clips, each counting once
@@ -57,6 +61,19 @@ def test_results_schema(first_run):
     fill = {r["seed"]: r for r in recs if r["method"] == "linear-fill"}
     assert ident[0]["causal"] and not fill[0]["causal"]
     assert fill[0]["metrics"]["mse"] < ident[0]["metrics"]["mse"]  # filling zeros beats leaving them
+    ref = [r for r in recs if r["label"] == REF][0]
+    assert ref["params"] == {"cutoff": 6.0} and ref["tuned"] == {}  # the reference is never tuned
+    assert {r["protocol"] for r in recs} == {"blind"} and {r["fit_noise"] for r in recs} == {"train-mix"}
+
+
+def test_results_round_trip_as_json_lines(first_run, tmp_path):
+    path = tmp_path / "results.jsonl"
+    path.write_text(dumps(first_run))
+    lines = path.read_text().splitlines()
+    assert len(lines) == 1 + len(first_run["records"])  # a header, then one record per line
+    back = load_results(path)
+    assert back["records"] == json.loads(json.dumps(first_run["records"]))
+    assert back["schema"] == 2 and back["config"] == first_run["config"]
 
 
 def test_second_run_comes_from_cache_and_new_method_runs_alone(first_run, run_dir):
@@ -84,25 +101,34 @@ def test_interrupted_run_resumes_from_cache(first_run, run_dir):
 def test_dask_local_cluster_gives_the_same_numbers(first_run, tmp_path):
     pytest.importorskip("dask.distributed")
     out = leaderboard.run(small_config(), str(tmp_path / "cache"), executor="dask", workers=1, progress=False)
-    by_key = lambda res: {(r["method"], r["seed"]): r["metrics"] for r in res["records"]}  # noqa: E731
+    by_key = lambda res: {(r["label"], r["seed"]): r["metrics"] for r in res["records"]}  # noqa: E731
     assert by_key(out) == by_key(first_run)
 
 
 def test_markdown_table(first_run):
     md = tables.markdown(first_run, command="mocapbench leaderboard --quick")
     assert "Regenerate with: `mocapbench leaderboard --quick`" in md
+    assert md.index("## Headline: the blind protocol") < md.index("## Every condition")
+    head = [l for l in md.split("## Every condition")[0].splitlines() if l.startswith("| ")]
+    assert head[0] == "| rank | method | mCE % ↓ | paper % | clean (mm) ↓ |"
+    assert any(l.startswith(f"| 1 | {REF} (reference) | ") and "| 100.0 |" in l for l in head)
+    assert any(l.startswith("| - | identity (noisy input) | ") for l in head)  # shown, not ranked
+    md = md.split("## Every condition")[1]
     lines = [l for l in md.splitlines() if l.startswith("| ")]
-    assert lines[0].startswith("| method | kind | mse ↓ (m^2) | ble ↓ (m^2) | grad ↓ (m) | grad_ratio →1")
+    assert lines[0].startswith("| method | kind | wmpjpe ↓ (mm) | mpjpe ↓ (mm) | drift_max ↓ (mm) | mse ↓ (m^2)")
     assert lines[1].startswith("| identity (noisy input) | causal |")  # the baseline row first
     assert lines[2].startswith("| *offline: the whole clip* |")  # then causal and offline sections
-    assert lines[3].startswith("| linear-fill | offline | **")  # best mse in bold
+    cells = {l.split(" | ")[0][2:]: l.split(" | ")[5] for l in lines[2:] if "±" in l}  # method -> mse cell
+    bold = [m for m, c in cells.items() if c.startswith("**")]
+    means = {m: float(c.strip("*").split(" ±")[0]) for m, c in cells.items()}
+    assert bold == [min(means, key=means.get)]  # the best mse, and only it, in bold
     assert "±" in lines[3]
 
 
 def _worsen(results, method, metric, factor):
     out = json.loads(json.dumps(results))
     for r in out["records"]:
-        if r["method"] == method:
+        if r["label"] == method:
             r["metrics"][metric] *= factor
     return out
 
@@ -112,9 +138,10 @@ def test_gate_passes_on_itself_and_fails_on_a_planted_regression(first_run):
     assert not failed and all(r[-1] == "same" for r in rows)
     rows, failed = gate.compare(_worsen(first_run, "linear-fill", "mse", 1.10), first_run, rtol=0.05)
     assert failed
+    key = ("blind", "synthetic", "paper", "linear-fill")
     assert [r for r in rows if r[-1] == "worse"] == [
-        ("linear-fill", "synthetic", "paper", "mse", pytest.approx(gate.means(first_run)[("linear-fill", "synthetic", "paper")]["mse"]),
-         pytest.approx(1.1 * gate.means(first_run)[("linear-fill", "synthetic", "paper")]["mse"]), "worse")]
+        (*key, "mse", pytest.approx(gate.means(first_run)[key]["mse"]),
+         pytest.approx(1.1 * gate.means(first_run)[key]["mse"]), "worse")]
     # a 3% move is inside a 5% tolerance; an improvement passes one-sided, fails two-sided
     assert not gate.compare(_worsen(first_run, "linear-fill", "mse", 1.03), first_run, rtol=0.05)[1]
     assert not gate.compare(_worsen(first_run, "linear-fill", "mse", 0.5), first_run, rtol=0.05)[1]
@@ -122,15 +149,16 @@ def test_gate_passes_on_itself_and_fails_on_a_planted_regression(first_run):
 
 
 def test_gate_grad_ratio_is_judged_by_distance_from_one():
-    assert gate._judge(1.2, 0.9, "one", 0.05, 0.0) == "better"
-    assert gate._judge(0.9, 1.3, "one", 0.05, 0.0) == "worse"
+    assert gate._judge("grad_ratio", 1.2, 0.9, 0.05, 0.0) == "better"
+    assert gate._judge("grad_ratio", 0.9, 1.3, 0.05, 0.0) == "worse"
+    assert gate._judge("lag", -2.0, 1.0, 0.05, 0.0) == "better"  # closest to zero
 
 
 def test_gate_fails_on_missing_method_or_metric(first_run):
     no_method = json.loads(json.dumps(first_run))
     no_method["records"] = [r for r in no_method["records"] if r["method"] != "linear-fill"]
     rows, failed = gate.compare(no_method, first_run)
-    assert failed and ("linear-fill", "synthetic", "paper", "*", None, None, "missing method") in rows
+    assert failed and ("blind", "synthetic", "paper", "linear-fill", "*", None, None, "missing method") in rows
     no_metric = json.loads(json.dumps(first_run))
     for r in no_metric["records"]:
         r["metrics"].pop("ble")
@@ -138,14 +166,14 @@ def test_gate_fails_on_missing_method_or_metric(first_run):
 
 
 def test_check_cli_exit_codes_and_update(first_run, tmp_path, capsys):
-    res, base = tmp_path / "results.json", tmp_path / "baseline.json"
-    res.write_text(json.dumps(first_run))
+    res, base = tmp_path / "results.jsonl", tmp_path / "baseline.jsonl"
+    res.write_text(dumps(first_run))
     assert main(["check", str(res), "--baseline", str(base), "--update"]) == 0
     assert main(["check", str(res), "--baseline", str(base), "--rtol", "1e-9"]) == 0
-    res.write_text(json.dumps(_worsen(first_run, "identity", "grad", 1.5)))
+    res.write_text(dumps(_worsen(first_run, "identity", "grad", 1.5)))
     assert main(["check", str(res), "--baseline", str(base)]) == 1
     out = capsys.readouterr().out
-    assert "identity | synthetic | paper | grad" in out and "+50.00%" in out and "FAIL" in out
+    assert "blind | synthetic | paper | identity | grad" in out and "+50.00%" in out and "FAIL" in out
 
 
 def test_leaderboard_cli_writes_and_refuses_to_overwrite(tmp_path, monkeypatch, capsys):
@@ -156,7 +184,7 @@ def test_leaderboard_cli_writes_and_refuses_to_overwrite(tmp_path, monkeypatch, 
     args = ["leaderboard", "--config", str(cfg), "--out", str(out), "--cache", str(tmp_path / "c"),
             "--executor", "serial", "--no-progress"]
     assert main(args) == 0
-    for name in ("results.json", "leaderboard.md", "plots/bars_synthetic_paper.png"):
+    for name in ("results.jsonl", "leaderboard.md", "plots/bars_synthetic_paper.png"):
         assert (out / name).stat().st_size > 0
     assert any(p.name.startswith("skeletons_") for p in (out / "plots").iterdir())
     md = (out / "leaderboard.md").read_text()
@@ -182,4 +210,4 @@ def test_bad_config_is_a_clear_error(tmp_path, capsys):
     cfg = tmp_path / "bad.toml"
     cfg.write_text('[leaderboard]\nmethod = ["x"]\n')
     assert main(["leaderboard", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
-    assert "unknown keys ['method']" in capsys.readouterr().err
+    assert "key 'method': unknown key" in capsys.readouterr().err

@@ -27,7 +27,8 @@ from mocapbench.metrics import (
 from mocapbench.metrics import core
 from mocapbench.registry import Registry, RegistryError
 
-ALL = ["accel", "ble", "grad", "grad_ratio", "mpjpe", "mpjpe_worst1", "mse", "pa_mpjpe"]
+ALL = ["accel", "ble", "drift_final", "drift_max", "grad", "grad_ratio", "lag", "mpjpe", "mpjpe_worst1", "mse",
+       "pa_mpjpe", "peak_speed", "wmpjpe"]
 
 
 def chain_skeleton(n: int = 3) -> Skeleton:
@@ -248,7 +249,7 @@ def test_matches_loop_reference(seed):
         "accel": ref_accel(a, b, 0),
         "mpjpe_worst1": ref_worst1(a, b, 0),
     }
-    got = score(a, b, skel)
+    got = score(a, b, skel, names=list(expected))  # the world metrics have their own loop references
     assert set(got) == set(expected)
     for name, value in expected.items():
         assert got[name] == pytest.approx(value, rel=1e-10), name
@@ -341,7 +342,7 @@ def test_registered_names_and_metadata():
     assert METRICS.list() == ALL
     for name in ALL:
         info = metric_info(name)
-        assert info["better"] in ("lower", "one")
+        assert info["better"] in ("lower", "one", "zero")
         assert info["unit"] and info["doc"]
         assert "\n" not in info["doc"]
     assert metric_info("grad_ratio")["better"] == "one"

@@ -17,12 +17,17 @@ from mocapbench.metrics import METRICS, score
 GOLDEN = {
     "accel": 58.584853022439205,
     "ble": 0.004411618111022183,
+    "drift_final": 519.7589712759615,
+    "drift_max": 597.7199041925433,
     "grad": 0.293096386593954,
     "grad_ratio": 2.359752270152543,
+    "lag": 0.0026006788151299366,
     "mpjpe": 25.363895634066065,
     "mpjpe_worst1": 72.07801620641976,
     "mse": 0.010763383516528783,
     "pa_mpjpe": 22.001313051693327,
+    "peak_speed": 3.210423605861017,
+    "wmpjpe": 274.01634152352347,
 }
 
 # sums of |truth| and |pred - truth| over all entries

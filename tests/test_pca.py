@@ -7,6 +7,8 @@ import pytest
 from mocapbench.datasets.skeleton import Clip, Skeleton
 from mocapbench.errors import InputError, MocapbenchError
 from mocapbench.methods import create_method
+from mocapbench.tuning import Budget, tune
+from mocapbench.noise import corrupt
 from mocapbench.methods.conformance import check_method, toy_clip, toy_sample, toy_skeleton
 from mocapbench.methods.pca import (
     PCADenoiser,
@@ -97,7 +99,7 @@ def test_pca_recovers_an_exact_subspace():
     mean, basis = subspace(k)
     m = exact(n_components=k).fit([subspace_clip(mean, basis, 300, seed=1)])
     # The learnt components span the planted subspace: nothing of them lies outside it.
-    learnt = m.pca_.components_.T  # (D, k)
+    learnt = m.basis_[: m.n_components_].T  # (D, k)
     outside = learnt - basis @ (basis.T @ learnt)
     assert np.abs(outside).max() < 1e-10
     np.testing.assert_allclose(m.mean_.ravel() @ (np.eye(len(basis)) - basis @ basis.T),
@@ -122,7 +124,7 @@ def test_pca_window_recovers_held_out_subspace_sequences():
     mean, basis = subspace(k, seed=4)
     m = exact(PCAWindowDenoiser, window=w, hop=1, train_hop=1, n_components=w * k)
     m.fit([subspace_clip(mean, basis, 400, seed=5)])
-    assert m.pca_.explained_variance_[-1] > 1e-6  # the window subspace is all w * k dimensions
+    assert m.explained_variance_[m.n_components_ - 1] > 1e-6  # the window subspace is all w * k dimensions
     held = subspace_clip(mean, basis, 40, seed=6)
     mask = masked_frames(np.random.default_rng(7), 40, n_drop=4)
     noisy = np.where(mask[..., None], held.positions, 0.0)
@@ -287,7 +289,7 @@ def test_four_turns_make_the_learnt_covariance_heading_invariant():
     def moments(data, rotations, mirror):
         m = PCADenoiser(n_components=23, rotations=rotations, mirror=mirror).fit(data)
         rows = m._training_vectors(data)
-        return rows.mean(axis=0), np.cov(rows.T), m.pca_.explained_variance_
+        return rows.mean(axis=0), np.cov(rows.T), m.explained_variance_
 
     for mirror in (False, True):
         mean_a, cov_a, var_a = moments(clips, 4, mirror)
@@ -339,25 +341,31 @@ def test_root_filter_is_causal():
 
 
 # -- fitting on validation data ---------------------------------------------------------------------
-def test_fit_chooses_the_validation_minimum():
+def test_tuner_chooses_the_validation_minimum():
     train = [toy_clip(s, name=f"train{s}") for s in range(3)]
     val = [toy_clip(10 + s, name=f"val{s}") for s in range(2)]
-    m = PCADenoiser(n_components_grid=(4, 8, 12), scale_grid=(0.03, 0.08), ridge_grid=(1e-3,),
-                    keep_threshold_grid=(0.02, 0.05), root_threshold_grid=(0.03, 0.08)).fit(val[:0] + train, val)
-    chosen = (m.n_components_, m.scale_, m.ridge_, m.keep_threshold_)
-    assert chosen in m.validation_scores_
-    assert m.validation_scores_[chosen] == min(m.validation_scores_.values())
-    assert m.root_validation_scores_[m.root_threshold_] == min(m.root_validation_scores_.values())
+    m = tune(PCADenoiser(), train, val, noise="paper", seed=0, budget=Budget(rounds=2, candidates=200))
+    record = m.tuning_["stages"][0]
+    best = min(record["scores"], key=lambda ps: ps[1])
+    assert best[0] == {k: m.get_params()[k] for k in PCADenoiser.search_space}
     assert m.components_.shape == (toy_skeleton().n_joints - 1, 3, m.n_components_)
+    # The fast path (a projection reused across keep and root thresholds) equals a plain denoise.
+    s = corrupt(val[0], "paper", 0)
+    est = PCADenoiser().fit(train).candidate_estimator(s.noisy, s.mask, toy_skeleton(), 30.0)
+    for p in (best[0], {**best[0], "keep_threshold": 0.08}, {**best[0], "root_threshold": 0.02}):
+        plain = PCADenoiser(**p).fit(train).denoise(s.noisy, s.mask, toy_skeleton(), 30.0)
+        np.testing.assert_array_equal(est(p), plain)
 
 
 def test_fit_without_validation_uses_the_defaults():
-    m = PCADenoiser().fit([toy_clip(s) for s in range(2)])
+    m = tune(PCADenoiser(), [toy_clip(s) for s in range(2)], [])
+    d = PCADenoiser.param_defaults
     assert (m.scale_, m.ridge_, m.keep_threshold_, m.root_threshold_) == (
-        PCADenoiser.DEFAULT_SCALE, PCADenoiser.DEFAULT_RIDGE, PCADenoiser.DEFAULT_KEEP_THRESHOLD,
-        PCADenoiser.DEFAULT_ROOT_THRESHOLD)
-    ratio = np.cumsum(m.pca_.explained_variance_ratio_)
-    assert ratio[m.n_components_ - 1] >= PCADenoiser.DEFAULT_VARIANCE > (ratio[m.n_components_ - 2] if m.n_components_ > 1 else 0)
+        d["scale"], d["ridge"], d["keep_threshold"], d["root_threshold"])
+    untuned = PCADenoiser().fit([toy_clip(s) for s in range(2)])
+    ratio = np.cumsum(untuned.explained_variance_ratio_)
+    k = untuned.n_components_
+    assert ratio[k - 1] >= PCADenoiser.DEFAULT_VARIANCE > (ratio[k - 2] if k > 1 else 0)
     assert PCADenoiser(keep_observed=False).fit([toy_clip(0)]).keep_threshold_ is None
 
 
@@ -389,7 +397,7 @@ def test_declared_causality():
 def test_beats_identity_on_toy_data(name):
     train = [toy_clip(s, name=f"train{s}") for s in range(3)]
     val = [toy_clip(10, name="val0")]
-    m = create_method(name, n_components_grid=(4, 8, 12)).fit(train, val, noise="paper", seed=0)
+    m = tune(create_method(name), train, val, noise="paper", seed=0)
     ratios = []
     for seed in range(3):
         clean, noisy, mask = toy_sample(seed)

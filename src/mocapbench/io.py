@@ -16,10 +16,12 @@ Every ``OSError`` (a folder that cannot be created or written, a full disk) beco
 from __future__ import annotations
 
 import errno
+import contextlib
+import fcntl
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
+from typing import Iterator, Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 from mocapbench.errors import MocapbenchError
 
@@ -267,3 +269,26 @@ def _roll_back(backups: Dict[Path, Optional[Path]]) -> None:
                 os.replace(b, p)
         except OSError:
             pass
+
+
+@contextlib.contextmanager
+def folder_lock(folder) -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` (created if needed) for the duration: a second
+    run writing into the same output folder fails at once with a clear message instead of
+    interleaving its files with the first's. The lock is released when the process ends,
+    however it ends."""
+    folder = ensure_dir(folder)
+    lock_path = folder / ".mocapbench.lock"
+    try:
+        fh = open(lock_path, "a+")
+    except OSError as exc:
+        raise _cannot(lock_path, exc) from None
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise OutputError(f"{folder} is in use by another mocapbench run (lock {lock_path}); "
+                              "wait for it or choose another output folder") from None
+        yield folder
+    finally:
+        fh.close()

@@ -1,13 +1,28 @@
-"""Run registered methods over data sets, noise models and seeds; cache every step.
+"""Run registered methods over data sets, test conditions and seeds under two protocols; cache every step.
+
+Protocols (the fair fight):
+
+``blind`` (the headline)
+    Every method, classical or learned, is tuned or trained **once** on a declared training
+    noise (``training_noise``, by default ``train-mix``: each validation clip or training
+    window drawn from every scenario and severity) and then scored on every test condition.
+    No method learns which condition it is scored on.
+``oracle``
+    Each method is tuned again for each condition in ``oracle_noise``, on validation clips
+    corrupted exactly as the test clips are: what knowing the noise is worth. Learned methods
+    are trained once (blind) and reused here, since training per condition is out of budget;
+    the table says so.
+
+Test conditions are the listed ``noise`` specs (``paper``, ``clean``, ``gaps@3``) plus every
+``scenario@level`` of ``scenarios`` x ``levels`` (see :mod:`mocapbench.noise.severity`).
+``clean`` (severity 0) scores the harm a method does to good data.
 
 A run has two phases, each a batch of independent jobs handed to an executor (local
-processes by default, or a Dask cluster): first every (method, training split, noise) is
-fitted once, then every (method, data set, noise, seed) cell is scored on the test split.
-Both are cached (:mod:`mocapbench.cache`), so a second run after adding one method runs only
-that method, and an interrupted run picks up where it stopped.
-
-A method's ``fit`` may tune on validation clips corrupted with the noise it will face, so
-fitting is per (training split, noise), not per training split alone.
+processes by default, or a Dask cluster): first every (method, training split, fit noise) is
+fitted and tuned once (:func:`mocapbench.tuning.tune`), then every (protocol, method, data
+set, condition, seed) cell is scored on the test split. Both are cached
+(:mod:`mocapbench.cache`), so a second run after adding one method runs only that method, and
+an interrupted run picks up where it stopped.
 """
 
 from __future__ import annotations
@@ -15,36 +30,93 @@ from __future__ import annotations
 import platform
 import sys
 import time
-from dataclasses import asdict, dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Literal, Optional
 
-from mocapbench.cache import Cache, method_modules, source_fingerprint, stable_hash
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from mocapbench.cache import Cache, _file_digest, method_modules, source_fingerprint, stable_hash
 from mocapbench.errors import MocapbenchError
+from mocapbench.noise import base_name
+from mocapbench.noise.severity import LEVELS, SCENARIOS, conditions
+from mocapbench.results import SCHEMA, label_of
+from mocapbench.tuning import Budget
 
-SCHEMA = 1
-METRIC_MODULES = ["mocapbench.metrics", "mocapbench.evaluation"]
+METRIC_MODULES = ["mocapbench.metrics", "mocapbench.evaluation", "mocapbench.tuning"]
+#: the most seeds a run takes: each seed is a full pass over every condition
+MAX_SEEDS = 1000
 
 
-@dataclass
-class Config:
-    """What a leaderboard runs. Loaded from TOML (see bench/leaderboard.toml)."""
+class BudgetConfig(BaseModel):
+    """The tuner's budget, the same for every method (see :class:`mocapbench.tuning.Budget`)."""
 
-    datasets: List[str] = field(default_factory=lambda: ["synthetic"])
-    noise: List[str] = field(default_factory=lambda: ["paper"])
-    methods: List[str] = field(default_factory=lambda: ["*"])
-    exclude: List[str] = field(default_factory=list)
-    seeds: int = 5
+    model_config = ConfigDict(extra="forbid", strict=True)
+    rounds: int = Field(2, ge=1, le=20)
+    candidates: int = Field(48, ge=1, le=10000)
+    max_frames: int = Field(20000, ge=1, le=10_000_000)
+
+
+class Reference(BaseModel):
+    """The fixed method the headline score is normalised by (its parameters are never tuned)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    method: str = "butterworth"
+    params: Dict[str, Any] = Field(default_factory=lambda: {"cutoff": 6.0})
+
+
+class Config(BaseModel):
+    """What a leaderboard runs. Loaded from TOML (see bench/leaderboard.toml); every key is
+    checked against this schema (types, bounds, unknown keys) with errors naming the key."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, validate_assignment=True)
+
+    datasets: List[str] = Field(default_factory=lambda: ["synthetic"], min_length=1)
+    noise: List[str] = Field(default_factory=lambda: ["paper"])
+    scenarios: List[str] = Field(default_factory=list)
+    levels: List[int] = Field(default_factory=lambda: list(LEVELS))
+    protocols: List[Literal["blind", "oracle"]] = Field(default_factory=lambda: ["blind"], min_length=1)
+    training_noise: str = "train-mix"
+    oracle_noise: List[str] = Field(default_factory=list)  # default: every test condition but clean
+    methods: List[str] = Field(default_factory=lambda: ["*"], min_length=1)
+    exclude: List[str] = Field(default_factory=list)
+    seeds: int = Field(5, ge=1, le=MAX_SEEDS)
     baseline: str = "identity"
+    reference: Reference = Field(default_factory=Reference)
+    headline_metric: str = "wmpjpe"
+    tune_metric: str = "mse"
+    budget: BudgetConfig = Field(default_factory=BudgetConfig)
     train_dataset: Optional[str] = None
-    limit: Optional[int] = None  # test clips per data set (None = the whole split)
-    fit_limit: Optional[int] = None  # training and validation clips used to fit (None = all)
-    params: Dict[str, Dict[str, Any]] = field(default_factory=dict)
-    dataset_options: Dict[str, Dict[str, Any]] = field(default_factory=dict)
-    plot_frames: List[float] = field(default_factory=lambda: [0.25, 0.5, 0.75])  # fractions of the clip
-    plot_methods: List[str] = field(default_factory=list)  # default: the best three by the first column
+    limit: Optional[int] = Field(None, ge=1)  # test clips per data set (None = the whole split)
+    fit_limit: Optional[int] = Field(None, ge=1)  # training and validation clips used to fit (None = all)
+    params: Dict[str, Dict[str, Any]] = Field(default_factory=dict)
+    dataset_options: Dict[str, Dict[str, Any]] = Field(default_factory=dict)
+    plot_frames: List[float] = Field(default_factory=lambda: [0.25, 0.5, 0.75])  # fractions of the clip
+    plot_methods: List[str] = Field(default_factory=list)  # default: the best three by the headline
     # Table columns, in order; metrics not named here follow in registry order.
-    columns: List[str] = field(default_factory=lambda: ["mse", "ble", "grad", "grad_ratio", "mpjpe",
-                                                        "pa_mpjpe", "accel", "mpjpe_worst1"])
+    columns: List[str] = Field(default_factory=lambda: ["wmpjpe", "mpjpe", "drift_max", "mse", "ble", "grad",
+                                                        "accel", "lag", "peak_speed"])
+
+    @field_validator("levels")
+    @classmethod
+    def _levels(cls, v):
+        bad = [x for x in v if x not in LEVELS]
+        if bad:
+            raise ValueError(f"levels must be in {list(LEVELS)}, got {bad}")
+        return v
+
+    @field_validator("scenarios")
+    @classmethod
+    def _scenarios(cls, v):
+        bad = [x for x in v if x not in SCENARIOS]
+        if bad:
+            raise ValueError(f"scenarios with severity levels are {list(SCENARIOS)}, got {bad}")
+        return v
+
+    @field_validator("plot_frames")
+    @classmethod
+    def _fractions(cls, v):
+        if any(not 0.0 <= x <= 1.0 for x in v):
+            raise ValueError("plot_frames are fractions of a clip, in [0, 1]")
+        return v
 
     @classmethod
     def from_toml(cls, path) -> "Config":
@@ -56,15 +128,45 @@ class Config:
             with open(path, "rb") as fh:
                 raw = tomllib.load(fh)
         except OSError as exc:
-            raise MocapbenchError(f"cannot read config {path}: {exc}") from None
+            raise MocapbenchError(f"cannot read config {path}: {exc.strerror or exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise MocapbenchError(f"{path}: invalid TOML: {exc}") from None
+        if not raw:
+            raise MocapbenchError(f"{path}: the config is empty (expected a [leaderboard] table)")
+        unknown = sorted(set(raw) - {"leaderboard"})
+        if "leaderboard" in raw and unknown:
+            raise MocapbenchError(f"{path}: unknown top-level tables {unknown} (only [leaderboard])")
         data = raw.get("leaderboard", raw)
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise MocapbenchError(f"{path}: unknown keys {unknown} (known: {sorted(known)})")
-        return cls(**data)
+        return cls.validated(data, source=str(path))
+
+    @classmethod
+    def validated(cls, data: Dict[str, Any], source: str = "config") -> "Config":
+        try:
+            return cls(**data)
+        except ValidationError as exc:
+            raise MocapbenchError(f"{source}: {_schema_message(exc)}") from None
+
+    def test_conditions(self) -> List[str]:
+        """Every condition the test clips are scored under, in table order."""
+        out: List[str] = []
+        for spec in list(self.noise) + conditions(self.scenarios, self.levels):
+            if spec not in out:
+                out.append(spec)
+        return out
+
+    def oracle_conditions(self) -> List[str]:
+        tests = self.test_conditions()
+        chosen = self.oracle_noise or [c for c in tests if base_name(c) != "clean"]
+        missing = [c for c in chosen if c not in tests]
+        if missing:
+            raise MocapbenchError(f"oracle_noise {missing} are not test conditions of this run")
+        return chosen
+
+    def tuning_budget(self) -> Budget:
+        return Budget(**self.budget.model_dump())
+
+    def reference_label(self) -> str:
+        return label_of(self.reference.method, self.reference.params)
 
     def method_names(self) -> List[str]:
         from mocapbench.methods import list_methods
@@ -83,6 +185,18 @@ class Config:
         return out
 
 
+def _schema_message(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(x) for x in err.get("loc", ())) or "(top level)"
+        got = err.get("input")
+        text = err.get("msg", "invalid")
+        if err.get("type") == "extra_forbidden":
+            text = "unknown key"
+        parts.append(f"key {where!r}: {text}" + (f" (got {got!r})" if got is not None and err.get("type") != "missing" else ""))
+    return "; ".join(parts)
+
+
 # -- jobs (run in worker processes: plain functions on plain data) -----------------------
 def _dataset(name: str, options: Dict[str, Any]):
     from mocapbench.evaluation import get_dataset
@@ -97,10 +211,12 @@ def fit_job(job: Dict[str, Any]) -> Dict[str, Any]:
     if not cache.has_object("fits", job["key"]):
         train = _dataset(job["train_dataset"], job["train_options"])
         start = time.perf_counter()
-        model = fit_method(job["method"], job["params"], train, job["noise"], seed=0, limit=job["fit_limit"])
+        model = fit_method(job["method"], job["params"], train, job["noise"], seed=0, limit=job["fit_limit"],
+                           metric=job["tune_metric"], budget=Budget(**job["budget"]))
         seconds = time.perf_counter() - start
         cache.put_object("fits", job["key"], model)
-        cache.put_json("fits", job["key"], {"fit_seconds": seconds, "method": job["method"]})
+        cache.put_json("fits", job["key"], {"fit_seconds": seconds, "method": job["method"],
+                                            "tuning": getattr(model, "tuning_", None)})
     return job
 
 
@@ -115,11 +231,16 @@ def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
     fit_meta = cache.get_json("fits", job["fit_key"]) or {}
     ds = _dataset(job["dataset"], job["dataset_options"])
     out = run_cell(model, ds.clips("test", limit=job["limit"]), job["noise"], job["seed"])
+    scenario, _, level = job["noise"].partition("@")
     record = {
-        "method": job["method"], "params": job["params"], "dataset": job["dataset"],
-        "train_dataset": job["train_dataset"], "noise": job["noise"], "seed": job["seed"],
+        "protocol": job["protocol"], "method": job["method"], "label": job["label"], "params": job["params"],
+        "dataset": job["dataset"], "train_dataset": job["train_dataset"], "noise": job["noise"],
+        "scenario": base_name(job["noise"]) if level != "0" else "clean",
+        "severity": int(level) if level else (0 if base_name(job["noise"]) == "clean" else None),
+        "fit_noise": job["fit_noise"], "seed": job["seed"],
         "causal": bool(model.causal), "fps": out["fps"], "frames": out["frames"],
         "fit_seconds": fit_meta.get("fit_seconds"), "fit_key": job["fit_key"],
+        "tuned": _chosen(fit_meta.get("tuning")),
         "metrics": mean_over_clips(out["clips"]), "clips": out["clips"],
     }
     info = _training_info(model)
@@ -129,12 +250,23 @@ def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
     return record
 
 
+def _chosen(tuning: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """The tuned values of a fit, ``stage.param`` keys for chain stages after the first."""
+    if not tuning:
+        return {}
+    out: Dict[str, Any] = {}
+    for i, stage in enumerate(tuning.get("stages", [])):
+        for k, v in (stage.get("chosen") or {}).items():
+            out[f"{i}.{k}" if i else k] = v
+    return out
+
+
 def _training_info(model) -> Optional[Dict[str, Any]]:
     """What a learned model reports of its training budget; a chain reports its first learned stage."""
     for stage in getattr(model, "stages", [model]):
-        info = getattr(stage, "training_info", None)
-        if callable(info):
-            return info()
+        info = stage.training_info()
+        if info is not None:
+            return info
     return None
 
 
@@ -146,37 +278,64 @@ def _data_fingerprint(name: str, options: Dict[str, Any]) -> str:
     return stable_hash({"name": name, "options": options, "splits": parts, "frames": sizes})
 
 
+def _entries(config: Config):
+    """(label, method, params) of every row: the configured methods and the fixed reference."""
+    out = [(m, m, dict(config.params.get(m, {}))) for m in config.method_names()]
+    ref = config.reference
+    if ref.method and not any(label == config.reference_label() for label, _, _ in out):
+        out.append((config.reference_label(), ref.method, dict(ref.params)))
+    return out
+
+
 def plan(config: Config, cache_root: str):
-    from mocapbench.methods import create_method
+    from mocapbench.methods import METHODS, create_method
 
     fits: Dict[str, Dict[str, Any]] = {}
     cells: List[Dict[str, Any]] = []
-    code_common = source_fingerprint(METRIC_MODULES + ["mocapbench.noise"] + _noise_modules(config.noise))
+    tests = config.test_conditions()
+    fit_noises = {config.training_noise} | (set(config.oracle_conditions()) if "oracle" in config.protocols else set())
+    code_common = source_fingerprint(METRIC_MODULES + ["mocapbench.noise"] + _noise_modules(set(tests) | fit_noises))
     data_fp = {}
     for name in set(config.datasets) | ({config.train_dataset} if config.train_dataset else set()):
         opts = config.dataset_options.get(name, {})
         data_fp[name] = _data_fingerprint(name, opts) + source_fingerprint(_dataset_modules(name, opts))
-    for method in config.method_names():
-        params = dict(config.params.get(method, {}))
+    budget = config.budget.model_dump()
+    for label, method, params in _entries(config):
         code = source_fingerprint(method_modules(create_method(method, **params)))
+        trainable = any(METHODS.meta(n).get("trainable") for n in method.split("+"))
         for dataset in config.datasets:
             train = config.train_dataset or dataset
             train_opts = config.dataset_options.get(train, {})
-            for noise in config.noise:
-                fit_key = stable_hash({"m": method, "p": params, "train": data_fp[train], "noise": noise,
-                                       "code": code, "common": code_common, "fit_limit": config.fit_limit})
-                fits.setdefault(fit_key, {"key": fit_key, "cache": cache_root, "method": method,
-                                          "params": params, "train_dataset": train,
-                                          "train_options": train_opts, "noise": noise,
-                                          "fit_limit": config.fit_limit})
-                for seed in range(config.seeds):
-                    key = stable_hash({"fit": fit_key, "data": data_fp[dataset], "seed": seed,
-                                       "limit": config.limit})
-                    cells.append({"key": key, "fit_key": fit_key, "cache": cache_root, "method": method,
-                                  "params": params, "dataset": dataset, "train_dataset": train,
-                                  "dataset_options": config.dataset_options.get(dataset, {}),
-                                  "noise": noise, "seed": seed, "limit": config.limit})
+            for protocol in config.protocols:
+                # Oracle: tuned again per condition; a learned method keeps its one (blind) training.
+                per_condition = protocol == "oracle" and not trainable and "checkpoint" not in str(params)
+                for noise in (config.oracle_conditions() if protocol == "oracle" else tests):
+                    fit_noise = noise if per_condition else config.training_noise
+                    fit_key = stable_hash({"m": method, "p": _by_content(params), "train": data_fp[train],
+                                           "noise": fit_noise, "code": code, "common": code_common,
+                                           "fit_limit": config.fit_limit, "budget": budget,
+                                           "metric": config.tune_metric})
+                    fits.setdefault(fit_key, {"key": fit_key, "cache": cache_root, "method": method,
+                                              "params": params, "train_dataset": train,
+                                              "train_options": train_opts, "noise": fit_noise,
+                                              "fit_limit": config.fit_limit, "budget": budget,
+                                              "tune_metric": config.tune_metric})
+                    for seed in range(config.seeds):
+                        key = stable_hash({"fit": fit_key, "data": data_fp[dataset], "noise": noise, "seed": seed,
+                                           "limit": config.limit, "protocol": protocol, "label": label})
+                        cells.append({"key": key, "fit_key": fit_key, "cache": cache_root, "method": method,
+                                      "label": label, "params": params, "dataset": dataset,
+                                      "train_dataset": train, "protocol": protocol, "fit_noise": fit_noise,
+                                      "dataset_options": config.dataset_options.get(dataset, {}),
+                                      "noise": noise, "seed": seed, "limit": config.limit})
     return list(fits.values()), cells
+
+
+def _by_content(params: Dict[str, Any]) -> Dict[str, Any]:
+    """``params`` with every checkpoint path (``checkpoint``, ``STAGE.checkpoint``) replaced by
+    the file's content hash: a cached fit follows the model, not where its file lies."""
+    return {k: (f"sha256:{_file_digest(v)}" if (k == "checkpoint" or k.endswith(".checkpoint")) and v else v)
+            for k, v in params.items()}
 
 
 def _noise_modules(names) -> List[str]:
@@ -184,7 +343,7 @@ def _noise_modules(names) -> List[str]:
 
     from mocapbench.noise import NOISE
 
-    return sorted({inspect.getmodule(NOISE.get(n)).__name__ for n in names})
+    return sorted({inspect.getmodule(NOISE.get(base_name(n))).__name__ for n in names} | {"mocapbench.noise.severity"})
 
 
 def _dataset_modules(name: str, options) -> List[str]:
@@ -209,15 +368,28 @@ def run(config: Config, cache_root: str, executor: str = "process", workers: Opt
     missing = [c for c, r in zip(cells, records) if r is None]
     if missing:
         raise MocapbenchError(f"{len(missing)} cells did not complete (first: {missing[0]['method']})")
+    records.sort(key=record_order(config))
     return {
         "schema": SCHEMA,
         "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": machine_info(),
         "versions": package_versions(),
-        "config": asdict(config),
+        "config": config.model_dump(mode="json"),
         "records": records,
         "run": {"fits": len(fits), "fits_run": len(todo_fits), "cells": len(cells), "cells_run": len(todo_cells)},
     }
+
+
+def record_order(config: Config):
+    """Records in a stable, readable order (protocol, data set, condition, method, seed), so a
+    diff of two runs' results shows which cells moved."""
+    tests = config.test_conditions()
+    protocols = list(config.protocols)
+
+    def key(r):
+        return (protocols.index(r["protocol"]), r["dataset"], tests.index(r["noise"]), r["label"], r["seed"])
+
+    return key
 
 
 def machine_info() -> Dict[str, Any]:

@@ -1,4 +1,5 @@
-"""The leaderboard's figures: bars per (data set, noise), and figures 8 and 9 on one test clip."""
+"""The leaderboard's figures: the robustness figure (error against severity), bars per
+(data set, condition) of the blind protocol, and figures 8 and 9 on one test clip."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
     """Write the plots; return {"dataset/noise": [paths relative to the Markdown file]}."""
     from mocapbench import plots, tables
     from mocapbench.cache import Cache
+    from mocapbench.headline import headline
+    from mocapbench.metrics import metric_info
 
     out_dir = Path(out_dir)
     rows = tables.summarize(results["records"], columns=cfg.columns)
@@ -25,9 +28,22 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
     def rel(p: Path) -> str:
         return os.path.relpath(p, relative_to)
 
+    causal = {r["method"]: r["causal"] for r in rows}
+    heads = [h for h in headline(results["records"], cfg.headline_metric, cfg.reference_label(), causal)
+             if h["protocol"] == "blind"]
+    if cfg.scenarios:
+        for dataset in dict.fromkeys(h["dataset"] for h in heads):
+            grp = [h for h in heads if h["dataset"] == dataset]
+            path = plots.plot_robustness(grp, cfg.scenarios, cfg.levels, cfg.headline_metric,
+                                         metric_info(cfg.headline_metric).get("unit", ""),
+                                         out_dir / f"robustness_{_safe(dataset)}.png",
+                                         title=f"{dataset}: {cfg.headline_metric} against severity (blind protocol)")
+            made.setdefault(f"robustness/{dataset}", []).append(rel(path))
+
     groups: Dict[tuple, list] = {}
     for r in rows:
-        groups.setdefault((r["dataset"], r["noise"]), []).append(r)
+        if r["protocol"] == "blind":
+            groups.setdefault((r["dataset"], r["noise"]), []).append(r)
     for (dataset, noise), grp in groups.items():
         path = plots.plot_bars(grp, out_dir / f"bars_{_safe(dataset)}_{_safe(noise)}.png",
                                title=f"{dataset}, noise {noise}: mean and 95% interval")
@@ -39,8 +55,8 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
     first = next(iter(grp[0]["stats"]))
     chosen = list(cfg.plot_methods) or [r["method"] for r in sorted(
         (r for r in grp if r["method"] != cfg.baseline), key=lambda r: r["stats"][first][0])[:3]]
-    fit_of = {r["method"]: r.get("fit_key") for r in results["records"]
-              if r["dataset"] == dataset and r["noise"] == noise}
+    fit_of = {r.get("label", r["method"]): r.get("fit_key") for r in results["records"]
+              if r["dataset"] == dataset and r["noise"] == noise and r.get("protocol", "blind") == "blind"}
     cache = Cache(cache_root)
     from mocapbench.evaluation import get_dataset
     from mocapbench.noise import corrupt

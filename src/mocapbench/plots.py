@@ -7,7 +7,7 @@ matplotlib with the Agg backend, so plots render on a machine with no screen.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 
@@ -63,6 +63,48 @@ def plot_bars(rows: Sequence[dict], path: Path, title: str = "") -> Path:
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in ("tab:blue", "tab:orange")]
     fig.legend(handles, ["causal (live)", "offline"], loc="upper right", fontsize=8)
     fig.suptitle(title or "metrics with 95% bootstrap intervals")
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def plot_robustness(heads: Sequence[dict], scenarios: Sequence[str], levels: Sequence[int], metric: str,
+                    unit: str, path: Path, title: str = "") -> Path:
+    """Error against severity (0 = clean input), one panel per scenario, one line per method
+    (solid: causal, dashed: offline); a log axis starting near the data."""
+    plt = _plt()
+    scenarios = list(scenarios)
+    ncol = min(3, len(scenarios))
+    nrow = int(np.ceil(len(scenarios) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.4 * nrow), squeeze=False)
+    cmap = plt.get_cmap("tab20")
+    xs = [0] + list(levels)
+    for ax, sc in zip(axes.flat, scenarios):
+        lowest = np.inf
+        for i, h in enumerate(heads):
+            conds = ["clean"] + [f"{sc}@{lv}" for lv in levels]
+            ys = np.array([h["errors"].get(c, np.nan) for c in conds], dtype=float)
+            if np.all(np.isnan(ys)):
+                continue
+            ax.plot(xs, ys, marker="o", ms=3, lw=1.2, color=cmap(i % 20), ls="-" if h["causal"] else "--",
+                    label=h["label"])
+            positive = ys[np.isfinite(ys) & (ys > 0)]
+            if positive.size:
+                lowest = min(lowest, positive.min())
+        if np.isfinite(lowest):
+            ax.set_yscale("log")
+            ax.set_ylim(bottom=lowest / 1.5)
+        ax.set_title(sc)
+        ax.set_xticks(xs)
+        ax.set_xlabel("severity (0: clean input)")
+        ax.set_ylabel(f"{metric} ({unit})")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(scenarios):]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7)
+    fig.suptitle(title or f"robustness: {metric} against severity")
     fig.tight_layout()
     out = _save(fig, path)
     plt.close(fig)

@@ -12,6 +12,10 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from mocapbench.headline import best, corruption_errors, headline, which_method_when
+from mocapbench.metrics import metric_info
+from mocapbench.results import identity, label_of
+
 N_BOOT = 2000
 LEVEL = 0.95
 
@@ -32,10 +36,11 @@ def bootstrap_ci(values: np.ndarray, n_boot: int = N_BOOT, level: float = LEVEL,
 
 
 def group_records(records: Sequence[Dict[str, Any]]):
-    """{(dataset, noise): {method: [records by seed]}} in first-seen order."""
-    groups: "OrderedDict[Tuple[str, str], OrderedDict[str, List[dict]]]" = OrderedDict()
+    """{(protocol, dataset, noise): {row label: [records by seed]}} in first-seen order."""
+    groups: "OrderedDict[Tuple[str, str, str], OrderedDict[str, List[dict]]]" = OrderedDict()
     for r in records:
-        groups.setdefault((r["dataset"], r["noise"]), OrderedDict()).setdefault(r["method"], []).append(r)
+        protocol, dataset, noise, label = identity(r)
+        groups.setdefault((protocol, dataset, noise), OrderedDict()).setdefault(label, []).append(r)
     return groups
 
 
@@ -46,9 +51,9 @@ def order_metrics(names: Sequence[str], columns: Optional[Sequence[str]] = None)
 
 
 def summarize(records: Sequence[Dict[str, Any]], columns: Optional[Sequence[str]] = None) -> List[Dict[str, Any]]:
-    """One row per (dataset, noise, method): mean and interval of every metric, fps, causal."""
+    """One row per (protocol, dataset, noise, row label): mean and interval of every metric, fps, causal."""
     rows = []
-    for (dataset, noise), methods in group_records(records).items():
+    for (protocol, dataset, noise), methods in group_records(records).items():
         for method, recs in methods.items():
             recs = sorted(recs, key=lambda r: r["seed"])
             clips = sorted(recs[0]["clips"])
@@ -58,7 +63,8 @@ def summarize(records: Sequence[Dict[str, Any]], columns: Optional[Sequence[str]
                 table = np.array([[r["clips"][c][m] for c in clips] for r in recs])
                 stats[m] = bootstrap_ci(table)
             fps = [r["fps"] for r in recs if r.get("fps")]
-            rows.append({"dataset": dataset, "noise": noise, "method": method, "causal": recs[0]["causal"],
+            rows.append({"protocol": protocol, "dataset": dataset, "noise": noise, "method": method,
+                         "causal": recs[0]["causal"], "tuned": recs[0].get("tuned") or {},
                          "seeds": len(recs), "clips": len(clips), "stats": stats,
                          "fps": float(np.median(fps)) if fps else None,
                          "training": recs[0].get("training"), "params": recs[0].get("params", {})})
@@ -77,21 +83,15 @@ def _fmt_fps(x: Optional[float]) -> str:
     return f"{x:,.0f}" if x >= 10 else f"{x:.2g}"
 
 
-def _best(rows, metric, better: str) -> Optional[str]:
-    vals = [(r["stats"][metric][0], r["method"]) for r in rows if metric in r["stats"]]
-    if not vals:
-        return None
-    key = (lambda v: abs(v[0] - 1.0)) if better == "one" else (lambda v: v[0])
-    if better == "higher":
-        key = lambda v: -v[0]  # noqa: E731
-    return min(vals, key=key)[1]
+def _best(rows, metric) -> Optional[str]:
+    """The best row by ``metric``'s direction; none when the best two tie within rounding."""
+    keyed = [dict(r, label=r["method"]) for r in rows if metric in r["stats"]]
+    return best(keyed, lambda r: r["stats"][metric][0], metric)
 
 
 def metric_header(name: str) -> str:
-    from mocapbench.metrics import metric_info
-
     info = metric_info(name)
-    arrow = {"lower": "↓", "higher": "↑", "one": "→1"}.get(info.get("better", "lower"), "")
+    arrow = {"lower": "↓", "higher": "↑", "one": "→1", "zero": "→0"}.get(info.get("better", "lower"), "")
     unit = info.get("unit")
     return f"{name} {arrow}" + (f" ({unit})" if unit else "")
 
@@ -100,11 +100,9 @@ def make_table(rows: Sequence[Dict[str, Any]], baseline: Optional[str] = None) -
     """A Markdown table for one (dataset, noise) group: baseline first, then causal (live)
     methods, then offline ones; best mean per column in bold; cells are mean ± half-width of
     the 95% interval."""
-    from mocapbench.metrics import metric_info
-
     rows = list(rows)
     metrics = list(rows[0]["stats"]) if rows else []
-    best = {m: _best(rows, m, metric_info(m).get("better", "lower")) for m in metrics}
+    winners = {m: _best(rows, m) for m in metrics}
     head = ["method", "kind"] + [metric_header(m) for m in metrics] + ["frames/s ↑"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(metrics) + 1)) + "|"]
     ordered = sorted(rows, key=lambda r: (r["method"] != baseline, not r["causal"]))
@@ -116,21 +114,82 @@ def make_table(rows: Sequence[Dict[str, Any]], baseline: Optional[str] = None) -
             lines.append("| " + " | ".join([title] + [""] * (len(head) - 1)) + " |")
         label = f"{r['method']} (noisy input)" if r["method"] == baseline else r["method"]
         if r.get("training") and r["training"].get("note"):
-            label += f" ¹"
+            label += " ¹"
         cells = [label, "causal" if r["causal"] else "offline"]
         for m in metrics:
             mean, lo, hi = r["stats"][m]
             text = f"{_fmt(mean)} ± {_fmt((hi - lo) / 2)}"
-            cells.append(f"**{text}**" if best[m] == r["method"] else text)
+            cells.append(f"**{text}**" if winners[m] == r["method"] else text)
         cells.append(_fmt_fps(r["fps"]))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
+def metric_legend(metrics: Sequence[str]) -> List[str]:
+    """One line per metric: name, unit, direction and definition (from the registry)."""
+    out = []
+    for m in metrics:
+        info = metric_info(m)
+        out.append(f"- `{m}` ({info.get('unit') or 'no unit'}, {info.get('better')} is better): {info.get('doc')}")
+    return out
+
+
+def _pct(x: Optional[float]) -> str:
+    return "-" if x is None else f"{x:.1f}"
+
+
+def headline_table(rows: Sequence[Dict[str, Any]], scenarios: Sequence[str], reference: str,
+                   baseline: Optional[str], unit: str) -> str:
+    """The mCE table of one (protocol, data set): causal and offline ranked separately."""
+    head = ["rank", "method", "mCE % ↓"] + [f"{s} %" for s in scenarios] + [f"clean ({unit}) ↓"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---:", "---"] + ["---:"] * (len(head) - 2)) + "|"]
+    def line(rank, r, win):
+        name = r["label"] + (" (noisy input)" if r["label"] == baseline else "") + \
+            (" (reference)" if r["label"] == reference else "")
+        mce = f"{r['mce']:.1f}"
+        cells = [rank, name, f"**{mce}**" if r["label"] == win else mce]
+        cells += [_pct(r["ce"].get(s)) for s in scenarios]
+        cells.append("-" if r["clean"] is None else _fmt(r["clean"]))
+        return "| " + " | ".join(cells) + " |"
+
+    # The noisy input comes first and is not ranked: it is what the methods must beat.
+    lines += [line("-", r, None) for r in rows if r["label"] == baseline]
+    for causal, title in ((True, "*causal (live): no future frames*"), (False, "*offline: the whole clip*")):
+        grp = [r for r in rows if r["causal"] == causal and r["label"] != baseline]
+        if not grp:
+            continue
+        lines.append("| " + " | ".join([""] + [title] + [""] * (len(head) - 2)) + " |")
+        win = best(grp, lambda r: r["mce"])
+        lines += [line(str(i), r, win) for i, r in enumerate(sorted(grp, key=lambda r: r["mce"]), start=1)]
+    return "\n".join(lines)
+
+
+def severity_table(rows: Sequence[Dict[str, Any]], scenario: str, levels: Sequence[int]) -> str:
+    """The headline metric of every row at each level of one scenario (level 0: clean)."""
+    conds = ["clean"] + [f"{scenario}@{lv}" for lv in levels]
+    head = ["method", "kind", "0 (clean)"] + [str(lv) for lv in levels]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---", "---"] + ["---:"] * (len(head) - 2)) + "|"]
+    for r in sorted(rows, key=lambda r: (not r["causal"], r["ce"].get(scenario, np.inf))):
+        cells = [r["label"], "causal" if r["causal"] else "offline"]
+        cells += ["-" if c not in r["errors"] else _fmt(r["errors"][c]) for c in conds]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Optional[Dict[str, List[str]]] = None) -> str:
+    """The leaderboard page: the blind headline, which method when, per-scenario and
+    per-severity tables, the oracle headline and what knowing the noise is worth, then the
+    full tables of every condition, and figures."""
     cfg = results.get("config", {})
     baseline = cfg.get("baseline")
+    metric = cfg.get("headline_metric", "wmpjpe")
+    ref = cfg.get("reference") or {}
+    reference = label_of(ref.get("method"), ref.get("params")) if ref.get("method") else None
     rows = summarize(results["records"], columns=cfg.get("columns"))
+    causal = {r["method"]: r["causal"] for r in rows}
+    heads = headline(results["records"], metric, reference, causal) if reference else []
+    unit = metric_info(metric).get("unit", "")
+    plots = plots or {}
     out = ["# mocapbench leaderboard", ""]
     if command:
         out += [f"Regenerate with: `{command}`", ""]
@@ -139,20 +198,73 @@ def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Opti
         f"Generated {results.get('created', '?')} on {m.get('platform', '?')} ({m.get('cpus', '?')} CPUs, "
         f"Python {m.get('python', '?')}); " + ", ".join(f"{k} {val}" for k, val in v.items()) + ".",
         "",
-        "Each cell is the mean over test clips and noise seeds with the half-width of a 95% bootstrap "
-        "interval (clips and seeds resampled). ↓ lower is better, →1 closest to 1 is best; the best mean "
-        "per column is in bold. `causal` methods use no future frames and could run live. frames/s is "
-        "the median denoising throughput on this machine (after fitting).",
-        "",
     ]
-    groups: "OrderedDict[Tuple[str, str], List[dict]]" = OrderedDict()
+    blind = [h for h in heads if h["protocol"] == "blind"]
+    scenarios = sorted({s for h in heads for s in h["ce"]}, key=lambda s: (s != "paper", s))
+    if blind:
+        budget = cfg.get("budget", {})
+        out += ["## Headline: the blind protocol", "",
+                f"Every method is tuned (or trained) once on `{cfg.get('training_noise')}` and scored on every "
+                f"test condition; the tuner gives each the same budget ({budget.get('candidates')} candidates, "
+                f"{budget.get('rounds')} rounds, {budget.get('max_frames')} validation frames, by "
+                f"`{cfg.get('tune_metric')}`). **mCE** is the mean over scenarios of the summed `{metric}` over "
+                f"severities 1-5, divided by the same sum for the reference `{reference}` (100 %); lower is "
+                "better (see `mocapbench.headline`). Each scenario's column is its corruption error; "
+                f"`clean` is `{metric}` on uncorrupted input: the harm a method does to good data.", ""]
+        for dataset in dict.fromkeys(h["dataset"] for h in blind):
+            grp = [h for h in blind if h["dataset"] == dataset]
+            out += [f"### {dataset}", "", headline_table(grp, scenarios, reference, baseline, unit), "",
+                    "**Which method when** (generated from the table above; a tie is named as such):", ""]
+            out += which_method_when(grp, baseline, reference) + [""]
+            for p in plots.get(f"robustness/{dataset}", []):
+                out += [f"![{p}]({p})", ""]
+            levels = cfg.get("levels") or []
+            for scenario in [s for s in scenarios if s != "paper"]:
+                if any(f"{scenario}@{lv}" in h["errors"] for h in grp for lv in levels):
+                    out += [f"#### {scenario}: `{metric}` ({unit}) by severity", "",
+                            severity_table(grp, scenario, levels), ""]
+    oracle = [h for h in heads if h["protocol"] == "oracle"]
+    if oracle:
+        out += ["## The oracle protocol: tuned on the test noise", "",
+                "Each classical method is tuned again on validation clips corrupted exactly as the test "
+                "clips are (learned methods keep their one training). mCE as above, over the oracle's "
+                "conditions; **gain** is the blind mCE minus the oracle mCE on the same conditions: what "
+                "knowing the noise is worth.", ""]
+        for dataset in dict.fromkeys(h["dataset"] for h in oracle):
+            grp = [h for h in oracle if h["dataset"] == dataset]
+            blind_same = {}
+            for h in grp:
+                b = next((x for x in blind if x["dataset"] == dataset and x["label"] == h["label"]), None)
+                if b is not None:
+                    ref_errors = next((x["errors"] for x in blind if x["dataset"] == dataset and x["label"] == reference), {})
+                    sub = {c: e for c, e in b["errors"].items() if c in h["errors"]}
+                    ce = corruption_errors(sub, ref_errors)
+                    blind_same[h["label"]] = 100.0 * float(np.mean(list(ce.values()))) if ce else None
+            osc = sorted({s for h in grp for s in h["ce"]}, key=lambda s: (s != "paper", s))
+            head = ["method", "kind", "oracle mCE % ↓", "blind mCE % (same conditions)", "gain"] + [f"{s} %" for s in osc]
+            lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---", "---"] + ["---:"] * (len(head) - 2)) + "|"]
+            for h in sorted(grp, key=lambda r: (not r["causal"], r["mce"])):
+                b = blind_same.get(h["label"])
+                cells = [h["label"], "causal" if h["causal"] else "offline", f"{h['mce']:.1f}", _pct(b),
+                         "-" if b is None else f"{b - h['mce']:+.1f}"] + [_pct(h["ce"].get(s)) for s in osc]
+                lines.append("| " + " | ".join(cells) + " |")
+            out += [f"### {dataset}", "", "\n".join(lines), ""]
+    out += ["## Every condition", "",
+            "Each cell is the mean over test clips and noise seeds with the half-width of a 95% bootstrap "
+            "interval (clips and seeds resampled). The best mean per column is in bold; values equal within "
+            "rounding are a tie and not bolded. `causal` methods use no future frames and could run live. "
+            "frames/s is the median denoising throughput measured while scoring (see the README's benchmark "
+            "section for the dedicated speed measurements).", "", "Metrics:", ""]
+    names = list(rows[0]["stats"]) if rows else []
+    out += metric_legend(names) + [""]
+    groups: "OrderedDict[Tuple[str, str, str], List[dict]]" = OrderedDict()
     for r in rows:
-        groups.setdefault((r["dataset"], r["noise"]), []).append(r)
-    for (dataset, noise), grp in groups.items():
+        groups.setdefault((r["protocol"], r["dataset"], r["noise"]), []).append(r)
+    for (protocol, dataset, noise), grp in groups.items():
         n = grp[0]
-        out += [f"## {dataset} · noise `{noise}` ({n['clips']} test clips × {n['seeds']} seeds)", "",
+        out += [f"### {protocol} · {dataset} · noise `{noise}` ({n['clips']} test clips × {n['seeds']} seeds)", "",
                 make_table(grp, baseline), ""]
-        for p in (plots or {}).get(f"{dataset}/{noise}", []):
+        for p in plots.get(f"{dataset}/{noise}", []) if protocol == "blind" else []:
             out += [f"![{p}]({p})", ""]
     notes = [r for r in rows if r.get("training") and r["training"].get("note")]
     if notes:

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import shlex
 from pathlib import Path
 
 from mocapbench import io as outio
 from mocapbench.errors import MocapbenchError
+from mocapbench.results import load_results, write_results
 
 from ._common import MAX_SEEDS, MAX_WORKERS, WHY_SEEDS, WHY_WORKERS, add_data_option, apply_data_option, count
 
@@ -47,40 +47,72 @@ def run_leaderboard(args) -> int:
     apply_data_option(args)
     cfg = _config(args)
     out = Path(args.out)
-    results_path = out / "results.json"
-    if results_path.exists() and not args.force:
-        raise MocapbenchError(f"{results_path} exists; pass --force to replace it (the cache is kept either way)")
-    cache = Path(args.cache) if args.cache else cache_dir() / "leaderboard"
-    results = leaderboard.run(cfg, str(cache), executor=args.executor, workers=args.workers,
-                              scheduler=args.scheduler, progress=not args.no_progress)
-    results["command"] = "mocapbench " + shlex.join(args.argv)
-    _write_text(results_path, json.dumps(results, separators=(",", ":")) + "\n", force=True)
+    results_path = out / "results.jsonl"
     md_path = Path(args.markdown) if args.markdown else out / "leaderboard.md"
-    plots = {}
-    if not args.no_plots:
-        from mocapbench.leaderboard_plots import make_plots
+    # Every output is checked before any work, so a run never fails after an hour on a file.
+    for path in (results_path, md_path):
+        if path.exists() and not args.force:
+            raise MocapbenchError(f"{path} exists; pass --force to replace it (the cache is kept either way), "
+                                  "or choose another --out")
+    cache = Path(args.cache) if args.cache else cache_dir() / "leaderboard"
+    with outio.folder_lock(out):
+        results = leaderboard.run(cfg, str(cache), executor=args.executor, workers=args.workers,
+                                  scheduler=args.scheduler, progress=not args.no_progress)
+        results["command"] = "mocapbench " + shlex.join(args.argv)
+        write_results(results_path, results, overwrite=True)
+        plots = {}
+        if not args.no_plots:
+            from mocapbench.leaderboard_plots import make_plots
 
-        plots = make_plots(results, cfg, str(cache), out / "plots", relative_to=md_path.parent)
-    _write_text(md_path, tables.markdown(results, command=results["command"], plots=plots), force=args.force or not md_path.exists())
+            plots = make_plots(results, cfg, str(cache), out / "plots", relative_to=md_path.parent)
+        _write_text(md_path, tables.markdown(results, command=results["command"], plots=plots), force=True)
     run = results["run"]
+    print(headline_summary(results))
     print(f"{run['cells']} cells ({run['cells_run']} computed, {run['cells'] - run['cells_run']} from cache); "
-          f"wrote {results_path} and {md_path}")
+          f"wrote {results_path}, {md_path}" + (f" and {sum(len(v) for v in plots.values())} plots in {out / 'plots'}"
+                                                 if plots else ""))
     return 0
+
+
+def headline_summary(results) -> str:
+    """The blind headline as plain text: mCE per method, causal and offline ranked apart."""
+    from mocapbench.headline import headline
+    from mocapbench.results import label_of
+
+    cfg = results.get("config", {})
+    ref = cfg.get("reference") or {}
+    if not ref.get("method"):
+        return ""
+    causal = {r.get("label", r["method"]): r["causal"] for r in results["records"]}
+    rows = [h for h in headline(results["records"], cfg.get("headline_metric", "wmpjpe"),
+                                label_of(ref["method"], ref.get("params")), causal) if h["protocol"] == "blind"]
+    if not rows:
+        return ""
+    lines = [f"blind protocol, mCE % of {label_of(ref['method'], ref.get('params'))} "
+             f"(by {cfg.get('headline_metric', 'wmpjpe')}; lower is better):"]
+    for dataset in dict.fromkeys(r["dataset"] for r in rows):
+        for causal_kind in (True, False):
+            grp = sorted([r for r in rows if r["dataset"] == dataset and r["causal"] == causal_kind],
+                         key=lambda r: r["mce"])
+            if grp:
+                lines.append(f"  {dataset}, {'causal' if causal_kind else 'offline'}: "
+                             + ", ".join(f"{r['label']} {r['mce']:.1f}" for r in grp))
+    return "\n".join(lines)
 
 
 def run_check(args) -> int:
     from mocapbench import gate
 
-    results = gate.load_results(args.results)
+    results = load_results(args.results)
     baseline_path = Path(args.baseline)
     if args.update:
-        _write_text(baseline_path, json.dumps(gate.baseline_of(results), indent=1) + "\n", force=True)
+        write_results(baseline_path, gate.baseline_of(results), overwrite=True)
         print(f"baseline {baseline_path} updated from {args.results}")
         return 0
     if not baseline_path.exists():
         raise MocapbenchError(f"no baseline {baseline_path}; write one from these results with "
                               f"'mocapbench check {args.results} --baseline {baseline_path} --update'")
-    rows, failed = gate.compare(results, gate.load_results(baseline_path), rtol=args.rtol, atol=args.atol,
+    rows, failed = gate.compare(results, load_results(baseline_path), rtol=args.rtol, atol=args.atol,
                                 two_sided=args.two_sided)
     print(gate.format_rows(rows, only_moved=not args.all))
     print("FAIL: metrics moved beyond tolerance or went missing" if failed else "OK: no regression")
@@ -90,8 +122,8 @@ def run_check(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("leaderboard", help="run methods over data sets, noise and seeds; write results, table, plots",
                        description="Fit each method once per training split and noise, score every "
-                                   "(method, data set, noise, seed) on the test split, and write results.json "
-                                   "(schema 1), a Markdown table and PNG plots. Work is cached.")
+                                   "(protocol, method, data set, condition, seed) on the test split, and write results.jsonl "
+                                   "(JSON Lines, one record per line), a Markdown table and PNG plots. Work is cached.")
     p.add_argument("--config", help="TOML file (see bench/leaderboard.toml)")
     p.add_argument("--quick", action="store_true", help="the embedded quick run: synthetic data, classical methods")
     p.add_argument("--methods", nargs="+", help="method names or wildcards (override the config)")
@@ -117,7 +149,7 @@ def register(sub) -> None:
     c = sub.add_parser("check", help="regression gate: fail when metrics got worse than a baseline",
                        description="Exit 1 when any method's metric is worse than BASELINE beyond the "
                                    "tolerance, or a method or metric went missing; print what moved.")
-    c.add_argument("results", help="results.json of a run")
+    c.add_argument("results", help="results.jsonl of a run")
     c.add_argument("--baseline", required=True, help="baseline results (written by --update)")
     c.add_argument("--rtol", type=float, default=0.05, help="relative tolerance (default %(default)s)")
     c.add_argument("--atol", type=float, default=1e-12, help="absolute tolerance (default %(default)s)")
