@@ -13,6 +13,13 @@ documented defaults unless ``--dataset`` is given to tune them. Outputs are writ
 temporary file and a rename; an existing one is replaced only with ``--force``, the input
 never. With several inputs or a folder, ``-o`` is a folder: each file is reported, a bad file
 is skipped, and the exit status is 1 if any failed.
+
+A capture has no ground truth, so the summary compares the output with the input
+(mocapbench/diagnostics.py): how far the method moved each joint and the root, and how the
+signs of noise changed (bone-length spread, velocity and acceleration outliers, jitter above
+``--jitter-cutoff``). It warns when clean-looking stretches moved more than ``--clean-tol`` on
+average or the root more than ``--root-tol``. ``--report REPORT.html`` (or ``.md``) writes
+the per-joint table, and in HTML the per-joint plots, before and after.
 """
 
 from __future__ import annotations
@@ -24,13 +31,16 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from mocapbench import io as outio
+from mocapbench import diagnostics_report as report
 from mocapbench.datasets import bvh as bvhfile
+from mocapbench.diagnostics import CLEAN_TOL_MM, CUTOFF_HZ, ROOT_TOL_MM, diagnose
 from mocapbench.errors import MocapbenchError
 from mocapbench.units import check_units, parse_units
 
 from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json, seed_type
 
 POSITION_FORMATS = (".npy", ".csv")
+REPORT_FORMATS = (".html", ".md")
 
 
 def _positions_for(spec: Optional[str], output: Path, multi: bool) -> Optional[Path]:
@@ -47,6 +57,40 @@ def _positions_for(spec: Optional[str], output: Path, multi: bool) -> Optional[P
     if path.suffix.lower() not in POSITION_FORMATS:
         raise MocapbenchError(f"--positions {spec} must end in .npy or .csv")
     return path
+
+
+def _report_for(spec: Optional[str], output: Path, multi: bool) -> Optional[Path]:
+    """Where ``--report`` goes: a path (one input), or a format (``html``/``md``) written next
+    to each output BVH as ``OUT.report.html``."""
+    if not spec:
+        return None
+    fmt = (spec if spec.startswith(".") else "." + spec).lower()
+    if fmt in REPORT_FORMATS:
+        return output.with_name(output.stem + ".report" + fmt)
+    if multi:
+        raise MocapbenchError(f"with several inputs --report takes a format (html or md), got {spec!r}")
+    path = Path(spec)
+    if path.suffix.lower() not in REPORT_FORMATS:
+        raise MocapbenchError(f"--report {spec} must end in .html or .md")
+    return path
+
+
+def _diagnose(result, args) -> Dict[str, Any]:
+    """:func:`mocapbench.diagnostics.diagnose` of the input against what is written, in metres."""
+    cap = result.capture
+    before = cap.world * cap.scale
+    after = result.bvh.positions()[:, cap.body] * cap.scale
+    return diagnose(before, after, cap.skeleton.parents, cap.fps, cap.names, missing=result.masks["missing"],
+                    cutoff_hz=args.jitter_cutoff, clean_tol_mm=args.clean_tol, root_tol_mm=args.root_tol)
+
+
+def _report_text(path: Path, d: Dict[str, Any], summary: Dict[str, Any], result) -> str:
+    meta = {"input": summary["input"], "output": summary["output"], "method": summary["method"]}
+    if path.suffix.lower() == ".md":
+        return report.markdown(d, meta)
+    cap = result.capture
+    return report.html_report(d, meta, cap.world * cap.scale, result.bvh.positions()[:, cap.body] * cap.scale,
+                              cap.names)
 
 
 def _check_units(path: Path, units) -> None:
@@ -106,11 +150,21 @@ def run(args) -> int:
         try:
             outio.ensure_dir(target.parent)
             positions = _positions_for(args.positions, target, multi)
+            report_path = _report_for(args.report, target, multi)
+            if report_path is not None and report_path.exists() and not args.force:
+                raise MocapbenchError(f"{report_path} already exists; pass --force to replace it")
             if multi:
                 _check_units(path, args.units)
+            kept: Dict[str, Any] = {}
             s = dn.denoise_file(path, target, method, args.method, params=shown, fit=fit, positions=positions,
                                 capture=first if first is not None and not multi else None,
-                                protect=[q for q, _ in inputs], **options)
+                                protect=[q for q, _ in inputs], on_result=lambda r: kept.update(result=r),
+                                **options)
+            d = _diagnose(kept["result"], args)
+            s["diagnostics"] = d
+            if report_path is not None:
+                outio.write_atomic(report_path, _report_text(report_path, d, s, kept["result"]), overwrite=args.force)
+                s["report"] = str(report_path)
         except Exception as exc:  # noqa: BLE001 - a directory run carries on past a bad file
             if not multi:
                 raise
@@ -121,7 +175,12 @@ def run(args) -> int:
             continue
         summaries.append(s)
         if not args.json and not args.quiet:
-            print(dn.format_summary(s))
+            print("\n".join([dn.format_summary(s)] + report.summary_lines(d)
+                            + [f"  warning     {w}" for w in d["warnings"]]
+                            + ([f"  report      {s['report']}"] if s.get("report") else [])))
+        elif args.quiet:
+            for w in d["warnings"]:
+                print(f"mocapbench denoise: {path}: warning: {w}", file=sys.stderr)
     if args.json:
         print_json(summaries[0] if not multi else {"files": summaries, "failed": failed})
     elif multi and not args.quiet:
@@ -160,6 +219,15 @@ def register(sub) -> None:
     p.add_argument("--units", "--scale", default=None, metavar="U",
                    help="the file's units: m, cm, mm, in or metres per file unit (default: detected); "
                         "a unit under which the body is not a person's size is refused")
+    p.add_argument("--report", default=None, metavar="REPORT.html|REPORT.md",
+                   help="write a report on what the method changed (per joint, before and after; the HTML "
+                        "has per-joint plots); with several inputs: html or md, next to each output")
+    p.add_argument("--clean-tol", type=float, default=CLEAN_TOL_MM, metavar="MM",
+                   help="warn when clean-looking stretches moved more than this on average (default: %(default)s mm)")
+    p.add_argument("--root-tol", type=float, default=ROOT_TOL_MM, metavar="MM",
+                   help="warn when the root moved more than this (default: %(default)s mm)")
+    p.add_argument("--jitter-cutoff", type=float, default=CUTOFF_HZ, metavar="HZ",
+                   help="motion above this frequency counts as jitter in the summary (default: %(default)s Hz)")
     p.add_argument("--force", action="store_true", help="replace existing outputs (never the input)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
