@@ -269,3 +269,37 @@ def test_a_stream_without_a_skeleton_is_an_input_error():
     with pytest.raises(MocapbenchError, match="--skeleton"):
         live.describe(info)
     del outlet
+
+
+def test_cli_replay_then_stream_records_a_bvh(tmp_path, capsys):
+    _lsl()
+    import json
+    import subprocess
+    import sys
+
+    from mocapbench.cli import main
+    from mocapbench.datasets import bvh as bvhfile
+    from mocapbench.datasets.bvh_samples import cmu_style_bvh
+
+    capture = tmp_path / "capture.bvh"
+    capture.write_text(cmu_style_bvh(120, 120, 0))
+    name = f"cli-{time.monotonic_ns()}"
+    replay = subprocess.Popen([sys.executable, "-m", "mocapbench.cli", "replay", str(capture), "--noise", "paper",
+                               "--stream", name, "--loop", "--rate", "2"], stderr=subprocess.PIPE, text=True)
+    try:
+        out = tmp_path / "clean.bvh"
+        args = ["stream", "--method", "kalman-causal", "--in", name, "--out", name + "-clean", "--record", str(out),
+                "--frames", "150", "--timeout", "20"]
+        assert main(args) == 0
+        summary = json.loads(capsys.readouterr().out)
+        assert summary["frames_in"] == summary["frames_out"] == 150
+        assert summary["missing"] > 0 and summary["latency_ms"]["p50"] > 0
+        written = bvhfile.load(out)
+        source = bvhfile.load(capture)
+        assert written.n_frames == 150 and written.names == source.names and written.fps == source.fps
+        assert np.isfinite(written.motion).all()
+        assert main(args) == 2  # the record exists: never replaced without --force
+        assert "already exists" in capsys.readouterr().err
+    finally:
+        replay.terminate()
+        replay.wait(10)
