@@ -377,7 +377,7 @@ def test_a_failure_while_writing_leaves_nothing(cmu6, tmp_path, monkeypatch):
     def broken_fsync(fd):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(bvh.os, "fsync", broken_fsync)
+    monkeypatch.setattr(os, "fsync", broken_fsync)
     with pytest.raises(MocapbenchError, match="No space left"):
         run_file(cmu6, folder / "c.bvh", positions=folder / "c.npy")
     assert _leftovers(folder) == []
