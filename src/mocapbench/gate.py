@@ -14,7 +14,7 @@ from typing import Any, Dict, List, Tuple
 import numpy as np
 
 from mocapbench.metrics import METRICS, badness
-from mocapbench.results import identity, load_results  # noqa: F401  (load_results: the gate's reader)
+from mocapbench.results import identity
 
 Key = Tuple[str, str, str, str]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mocapbench.errors import MocapbenchError
+from mocapbench.results import load_results
 
 from ._common import add_data_option, apply_data_option
 
@@ -16,15 +17,14 @@ def run(args) -> int:
     out = Path(args.out)
     written = []
     if args.results:
-        from mocapbench.gate import load_results
-
         rows = tables.summarize(load_results(args.results)["records"])
         groups = {}
         for r in rows:
-            groups.setdefault((r["dataset"], r["noise"]), []).append(r)
-        for (dataset, noise), grp in groups.items():
-            written.append(plots.plot_bars(grp, out / f"bars_{dataset}_{noise}.png".replace("/", "_"),
-                                           title=f"{dataset}, noise {noise}: mean and 95% interval"))
+            groups.setdefault((r["protocol"], r["dataset"], r["noise"]), []).append(r)
+        for (protocol, dataset, noise), grp in groups.items():
+            name = f"bars_{protocol}_{dataset}_{noise}.png".replace("/", "_").replace("@", "-")
+            written.append(plots.plot_bars(grp, out / name,
+                                           title=f"{protocol}: {dataset}, noise {noise}: mean and 95% interval"))
     if args.dataset:
         from mocapbench.evaluation import fit_method, get_dataset
         from mocapbench.noise import corrupt
@@ -60,7 +60,7 @@ def register(sub) -> None:
                        description="With RESULTS: per-metric bar charts with 95% intervals. With --dataset: "
                                    "the per-frame gradient magnitude (fig. 8) and skeletons of chosen frames "
                                    "(fig. 9) of one test clip for original, noisy and each --methods output.")
-    p.add_argument("results", nargs="?", help="results.json from `mocapbench leaderboard`")
+    p.add_argument("results", nargs="?", help="results.jsonl from `mocapbench leaderboard`")
     p.add_argument("--dataset", help="data set for the clip figures")
     p.add_argument("--clip", help="clip name (default: the first test clip)")
     p.add_argument("--noise", default="paper")
