@@ -417,8 +417,7 @@ def _sleep_until(deadline: float, clock: Callable[[], float]) -> None:
         left = deadline - clock()
         if left <= 0:
             return
-        if left > 2e-3:
-            time.sleep(left - 1.5e-3)
+        time.sleep(left - 1.5e-3 if left > 2e-3 else 0)  # the last 1.5 ms: yield, then look again
 
 
 def replay(outlet, frames: np.ndarray, fps: float, *, rate: float = 1.0, loop: bool = False,
