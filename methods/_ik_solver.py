@@ -40,6 +40,7 @@ from ._rotations import kabsch, log_so3, rotation_between
 
 CHUNK = 512  # frames per batch on a body-sized skeleton: keeps the working arrays in cache
 CHUNK_VALUES = 512 * 32  # frames x solvable joints per batch (fewer frames on huge skeletons)
+SMALL_SCATTER = 4096  # destinations x sources up to which a sum over joints is a matrix product
 
 
 # -- small-matrix algebra with the matrix axes first, frames (and joints) last --------------
@@ -99,9 +100,10 @@ class _Scatter:
     (the second to last); several sources may share a destination."""
 
     index: np.ndarray  # (n,) destination of each source
-    order: Optional[np.ndarray]  # sources sorted by destination; None when all are distinct
-    starts: Optional[np.ndarray]  # where each destination's run starts in that order
+    order: Optional[np.ndarray]  # sources sorted by destination; None when already in that order
+    starts: Optional[np.ndarray]  # where each destination's run starts in that order; None: all distinct
     targets: np.ndarray  # (u,) destinations, once each
+    matrix: Optional[np.ndarray] = None  # (u, n) 0/1 sums, for small scatters
 
     @staticmethod
     def of(index) -> "_Scatter":
@@ -111,13 +113,21 @@ class _Scatter:
         order = np.argsort(index, kind="stable")
         ranked = index[order]
         starts = np.flatnonzero(np.r_[True, ranked[1:] != ranked[:-1]])
-        return _Scatter(index, order, starts, ranked[starts])
+        grouped = np.array_equal(order, np.arange(index.size))
+        targets = ranked[starts]
+        matrix = None
+        if targets.size * index.size <= SMALL_SCATTER:  # a small 0/1 matrix: one BLAS product
+            matrix = (index[None, :] == targets[:, None]).astype(np.float64)
+        return _Scatter(index, None if grouped else order, starts, targets, matrix)
 
     def add_into(self, dest: np.ndarray, values: np.ndarray) -> None:
-        if self.order is None:
+        if self.starts is None:
             dest[..., self.targets, :] += values
+        elif self.matrix is not None:
+            dest[..., self.targets, :] += np.matmul(self.matrix, values)
         else:
-            dest[..., self.targets, :] += np.add.reduceat(values[..., self.order, :], self.starts, axis=-2)
+            grouped = values if self.order is None else values[..., self.order, :]
+            dest[..., self.targets, :] += np.add.reduceat(grouped, self.starts, axis=-2)
 
 
 @dataclass(frozen=True)
@@ -148,7 +158,7 @@ class Topology:
     solvable: np.ndarray  # (S,) joints with children, in file (topological) order
     children: Tuple[np.ndarray, ...]  # (S,) children of each solvable joint
     root_slot: int  # solvable index of the root
-    points: np.ndarray  # (J - 1,) the non-root joints
+    points: np.ndarray  # (J - 1,) the non-root joints, grouped by parent
     to_bodies: _Scatter  # sums per-point values into the body of each point's parent
     body_levels: Tuple[_Level, ...]  # solvable joints by depth, deepest first, root excluded
 
@@ -171,6 +181,7 @@ class Topology:
         slot = np.full(n, -1, dtype=np.int64)
         slot[solvable] = np.arange(len(solvable))
         points = np.flatnonzero(parents >= 0)
+        points = points[np.argsort(slot[parents[points]], kind="stable")]  # grouped by body
         by_parent = _groups(np.where(parents >= 0, parents, n), n + 1)
         children = tuple(by_parent[j] for j in solvable)
         sdepth = depth[solvable]
@@ -196,14 +207,16 @@ class Topology:
 # -- kinematics -------------------------------------------------------------------------------
 def forward_kinematics(local: np.ndarray, topo: Topology) -> Tuple[np.ndarray, np.ndarray]:
     """(T, J, 3, 3) local rotations -> (global rotations (T, J, 3, 3), positions (T, J, 3)),
-    root at the origin. Loops over depth levels, vectorised over frames and joints."""
+    root at the origin. Loops over depth levels, vectorised over frames and joints (in the
+    solver's frames-last layout, batch by batch)."""
+    local = np.asarray(local, dtype=np.float64)
     glob = np.empty_like(local)
-    pos = np.zeros(local.shape[:2] + (3,))
-    glob[:, topo.root] = local[:, topo.root]
-    for idx in topo.levels:
-        par = topo.parents[idx]
-        glob[:, idx] = glob[:, par] @ local[:, idx]
-        pos[:, idx] = pos[:, par] + np.einsum("tjab,jb->tja", glob[:, par], topo.offsets[idx])
+    pos = np.empty(local.shape[:2] + (3,))
+    for start in range(0, local.shape[0], topo.chunk):
+        sl = slice(start, start + topo.chunk)
+        g, p = _fk_soa(_to_soa(local[sl], (2, 3, 1, 0)), topo)
+        glob[sl] = g.transpose(3, 2, 0, 1)
+        pos[sl] = p.transpose(2, 1, 0)
     return glob, pos
 
 
@@ -446,9 +459,14 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
         old = cost[active]
         better = tcost < old
         take = active[better]
-        local[..., take], glob[..., take], pos[..., take] = trial[..., better], tglob[..., better], tpos[..., better]
-        if plog is not None:
-            plog[..., take] = tplog[..., better]
+        if take.size == n:  # every frame improved: keep the trial arrays as they are
+            local, glob, pos = trial, tglob, tpos
+            if plog is not None:
+                plog = tplog
+        else:
+            local[..., take], glob[..., take], pos[..., take] = trial[..., better], tglob[..., better], tpos[..., better]
+            if plog is not None:
+                plog[..., take] = tplog[..., better]
         cost[take] = tcost[better]
         mu[active] = np.where(better, np.maximum(mu[active] / 3.0, MIN_DAMPING), mu[active] * 10.0)
         done = (better & (old - tcost <= rtol * old)) | (mu[active] > 1e8) | (old <= 1e-30)
