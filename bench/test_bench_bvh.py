@@ -13,12 +13,17 @@ What each peer does for "world positions":
 * bvhtoolbox: what its own ``bvh2csv`` does per joint (``get_affines`` and a matmul with the
   parent); note it ignores non-root position channels, so it is wrong on the shared data.
 * bvh: parses only (``Bvh(text)`` and the frames as a float array); no kinematics.
+
+``test_motion_text_to_floats`` times the number conversion alone by several exact routes
+(numpy's ``loadtxt``, which ``bvh.loads`` uses, ``fromstring``, ``split`` + array): the ratios
+of the others to ours, printed by ``test_ratios``, are why the reader keeps ``loadtxt``.
 """
 
 from __future__ import annotations
 
 import sys
 import types
+import warnings
 from importlib import metadata
 from pathlib import Path
 
@@ -172,6 +177,43 @@ def test_shared_clips(benchmark, shared_files, tiny_file, impl, subset, rounds):
 def test_long_file(benchmark, long_files, tiny_file, impl, frames, rounds):
     benchmark.group = "long file: load + world positions"
     _run(benchmark, impl, [long_files[frames]], f"long-{frames}", rounds, tiny_file)
+
+
+# -- where the load time goes: the MOTION text to floats --------------------------------
+def _motion_block(path):
+    text = Path(path).read_text()
+    head = text.index("Frame Time")
+    return text[text.index("\n", head) + 1:]
+
+
+def _fromstring(block):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy warns (and stops) at a token it cannot read
+        return np.fromstring(block, dtype=np.float64, sep=" ")
+
+
+#: Routes from the MOTION text to floats, all exact; "ours" is the one ``bvh.loads`` takes.
+MOTION_ROUTES = {
+    "ours": lambda block: np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2),
+    "fromstring": _fromstring,
+    "split-array": lambda block: np.array(block.split(), dtype=np.float64),
+    "split-map-float": lambda block: np.fromiter(map(float, block.split()), dtype=np.float64),
+}
+
+
+@pytest.mark.parametrize("route", list(MOTION_ROUTES))
+def test_motion_text_to_floats(benchmark, shared_files, route):
+    """The number conversion alone (60-70 % of a load), per route, on the shared clips."""
+    benchmark.group = "shared clips: MOTION text to floats"
+    blocks = [_motion_block(f) for f in shared_files]
+    fn = MOTION_ROUTES[route]
+    for b, f in zip(blocks, shared_files):  # every route reads the same numbers
+        np.testing.assert_array_equal(np.ravel(fn(b)), ours.load(f).motion.ravel())
+    n_frames = sum(_count_frames(f) for f in shared_files)
+    benchmark.pedantic(lambda: [fn(b) for b in blocks], rounds=7, iterations=1)
+    st = benchmark.stats.stats
+    benchmark.extra_info.update(frames=n_frames, frames_per_s=round(n_frames / st.median))
+    RESULTS[("motion-text", route)] = (n_frames, n_frames / st.median, n_frames / st.min)
 
 
 def test_ratios(benchmark):
