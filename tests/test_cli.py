@@ -3,6 +3,8 @@ import json
 import numpy as np
 import pytest
 
+from mocapbench.metrics import metric_info
+
 from mocapbench.cli import build_parser, main
 
 SMALL = ["--dataset", "synthetic"]
@@ -51,7 +53,9 @@ def test_corrupt_then_score_roundtrip(tmp_path, capsys):
     assert main(["score", str(bench), "--pred", str(perfect)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out["clips"]) == {f.stem for f in files}
-    assert all(v == pytest.approx(0.0, abs=1e-12) for m, v in out["mean"].items() if m != "grad_ratio")
+    ratios = {m for m in out["mean"] if metric_info(m)["better"] == "one"}  # 1 is perfect for a ratio
+    assert {"grad_ratio", "peak_speed"} <= ratios
+    assert all(v == pytest.approx(1.0 if m in ratios else 0.0, abs=1e-12) for m, v in out["mean"].items())
     assert main(["score", str(bench), "--pred", str(noisy_dir)]) == 0
     out = json.loads(capsys.readouterr().out)
     per_clip = [c["mse"] for c in out["clips"].values()]

@@ -6,6 +6,8 @@ import os
 import numpy as np
 import pytest
 
+from mocapbench.methods import create_method
+
 from mocapbench import denoise as dn
 from mocapbench import io as outio
 from mocapbench.cli import build_parser, main
@@ -472,11 +474,12 @@ def test_fitted_on_a_data_set(cmu6, cmu_dataset, tmp_path, capsys):
                  "-o", str(out), "--missing-zero", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["fit"].startswith(f"fitted on {cmu_dataset}") and "validation" in s["fit"]
-    assert "measurement_noise_" in s["fitted"] and "gate_" in s["fitted"]
+    assert set(s["fitted"]) == set(create_method("kalman").search_space)  # what the tuner chose
+    assert "train-mix" in s["fit"]  # tuned blind: the capture's noise is unknown
     # the same through the API gives the same figures
     m, fit = dn.prepare_method("kalman", dataset=str(cmu_dataset), dataset_options={"units": "cm"})
     assert fit["how"] == "dataset" and fit["train_clips"] >= 1
-    assert m.measurement_noise_ == s["fitted"]["measurement_noise_"]
+    assert m.measurement_noise == s["fitted"]["measurement_noise"]
 
 
 def test_a_data_set_of_another_skeleton_is_refused(cmu6, tmp_path, capsys):

@@ -211,3 +211,22 @@ def test_bad_config_is_a_clear_error(tmp_path, capsys):
     cfg.write_text('[leaderboard]\nmethod = ["x"]\n')
     assert main(["leaderboard", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
     assert "key 'method': unknown key" in capsys.readouterr().err
+
+
+def test_two_runs_on_one_output_folder_do_not_interleave(tmp_path, capsys):
+    from mocapbench.io import folder_lock
+
+    out = tmp_path / "out"
+    with folder_lock(out):  # as if another run were writing there
+        code = main(["leaderboard", "--quick", "--out", str(out), "--cache", str(tmp_path / "c"), "--no-progress"])
+    assert code == 2 and "in use by another mocapbench run" in capsys.readouterr().err
+    assert not (out / "results.jsonl").exists()
+
+
+def test_an_existing_markdown_is_refused_before_any_work(tmp_path, capsys):
+    md = tmp_path / "board.md"
+    md.write_text("mine")
+    code = main(["leaderboard", "--quick", "--out", str(tmp_path / "o"), "--markdown", str(md),
+                 "--cache", str(tmp_path / "c"), "--no-progress"])
+    assert code == 2 and f"{md} exists" in capsys.readouterr().err
+    assert md.read_text() == "mine" and not (tmp_path / "c").exists()  # nothing was computed

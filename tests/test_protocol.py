@@ -258,3 +258,18 @@ def test_a_method_in_a_file_no_list_names_gets_every_check(tmp_path):
         for n in ("test-plugin-mean", "test-plugin-broken"):
             METHODS._items.pop(n, None)
         sys.modules.pop("my_methods_plugin", None)
+
+
+def test_cross_noise_cells_score_every_fit_noise_on_every_oracle_condition(tmp_path):
+    cfg = Config(datasets=["synthetic"], noise=["paper", "jitter@2"], protocols=["blind", "oracle"],
+                 oracle_noise=["paper", "jitter@2"], cross_methods=["butterworth"], methods=["butterworth"],
+                 seeds=1, dataset_options=SMALL)
+    fits, cells = leaderboard.plan(cfg, str(tmp_path))
+    cross = [c for c in cells if c["protocol"] == "cross"]
+    assert {(c["fit_noise"], c["noise"]) for c in cross} == {
+        (f, t) for f in ("train-mix", "paper", "jitter@2") for t in ("paper", "jitter@2")}
+    # The cross cells reuse the blind and oracle fits: no fit of their own.
+    assert {c["fit_key"] for c in cross} <= {c["fit_key"] for c in cells if c["protocol"] != "cross"}
+    with pytest.raises(MocapbenchError, match="cross_methods"):
+        leaderboard.plan(Config(datasets=["synthetic"], cross_methods=["nope"], methods=["linear-fill"],
+                                dataset_options=SMALL), str(tmp_path))

@@ -79,6 +79,7 @@ from mocapbench.datasets.kinematics import matrix_to_euler
 from mocapbench.datasets.representation import to_representation, to_world
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.tuning import tune
 
 __all__ = [
     "Capture", "Denoised", "load_capture", "missing_masks", "fill_root", "observed_representation",
@@ -270,15 +271,14 @@ def _stages(method) -> list:
 
 
 def _fitted_values(method) -> Dict[str, Any]:
-    """Scalar attributes a fit set (``name_``), per stage: what the summary reports."""
+    """The values the tuner chose, per stage (``stage.param`` in a chain): what the summary reports."""
     out: Dict[str, Any] = {}
     stages = _stages(method)
     names = getattr(method, "name", "").split("+") if len(stages) > 1 else [""]
-    for stage_name, stage in zip(names, stages):
-        for key, value in vars(stage).items():
-            if key.endswith("_") and not key.startswith("_") and (
-                    value is None or isinstance(value, (bool, int, float, str))):
-                out[f"{stage_name}.{key}" if stage_name else key] = value
+    records = (getattr(method, "tuning_", None) or {}).get("stages", [])
+    for stage_name, record in zip(names, records):
+        for key, value in (record.get("chosen") or {}).items():
+            out[f"{stage_name}.{key}" if stage_name else key] = value
     return out
 
 
@@ -293,14 +293,15 @@ def _body_topology_error(capture_skeleton, data_skeleton, data_name: str) -> Opt
 
 
 def prepare_method(name: str, params: Optional[Dict[str, Any]] = None, *, dataset: Optional[str] = None,
-                   checkpoint: Optional[str] = None, noise: str = "paper", seed: int = 0,
+                   checkpoint: Optional[str] = None, noise: str = "train-mix", seed: int = 0,
                    skeleton: Optional[Skeleton] = None, dataset_options: Optional[Dict[str, Any]] = None):
     """The method ``name`` (``a+b`` chains too) with ``params``, ready to denoise, and a
     description of how it was fitted (a dict with ``how`` and ``text``).
 
-    With ``dataset`` (a registered name or a folder of BVH files) it is fitted on that data
-    set's train and validation splits (``noise`` and ``seed`` are what ``fit`` corrupts its
-    validation clips with; ``dataset_options`` go to the data set, e.g. the ``units`` of a
+    With ``dataset`` (a registered name or a folder of BVH files) it is fitted and tuned
+    (:func:`mocapbench.tuning.tune`) on that data set's train and validation splits (``noise``
+    and ``seed`` are what the tuner corrupts its validation clips with: by default the blind
+    protocol's training mix, since a capture's noise is not known; ``dataset_options`` go to the data set, e.g. the ``units`` of a
     folder); ``skeleton`` (the capture's), if given, must match the data set's.
     With ``checkpoint`` it goes to the method's ``checkpoint`` parameter and the stages that
     take it load it. Otherwise a method that learns nothing runs with its documented
@@ -322,7 +323,7 @@ def prepare_method(name: str, params: Optional[Dict[str, Any]] = None, *, datase
         train, validation = ds.clips("train"), ds.clips("validation")
         if not train:
             raise MocapbenchError(f"data set {dataset!r} has no training clips")
-        method.fit(train, validation, noise=noise, seed=seed)
+        tune(method, train, validation, noise=noise, seed=seed)
         info = {"how": "dataset", "dataset": dataset, "train_clips": len(train),
                 "validation_clips": len(validation), "noise": str(noise), "seed": int(seed),
                 "text": f"fitted on {dataset} ({len(train)} train, {len(validation)} validation clips, "

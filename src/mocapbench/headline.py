@@ -27,7 +27,7 @@ def condition_means(records: Sequence[Dict[str, Any]], metric: str) -> "OrderedD
     """{(protocol, dataset, label): {condition: mean of ``metric`` over seeds and clips}}."""
     acc: Dict[Row, Dict[str, List[float]]] = OrderedDict()
     for r in records:
-        if metric not in r["metrics"]:
+        if metric not in r["metrics"] or r.get("protocol") == "cross":
             continue
         key = (r.get("protocol", "blind"), r["dataset"], r.get("label", r["method"]))
         acc.setdefault(key, defaultdict(list))[r["noise"]].append(r["metrics"][metric])
@@ -113,4 +113,15 @@ def which_method_when(rows: Sequence[Dict[str, Any]], baseline: Optional[str] = 
     return out
 
 
-__all__ = ["best", "condition_means", "corruption_errors", "headline", "scenario_of", "which_method_when"]
+def cross_noise(records: Sequence[Dict[str, Any]], metric: str) -> Dict[Tuple[str, str], Dict[Tuple[str, str], float]]:
+    """{(dataset, label): {(fit noise, test condition): mean metric}} of the cross-noise cells."""
+    acc: Dict[Tuple[str, str], Dict[Tuple[str, str], List[float]]] = {}
+    for r in records:
+        if r.get("protocol") != "cross" or metric not in r["metrics"]:
+            continue
+        cell = acc.setdefault((r["dataset"], r["label"]), defaultdict(list))
+        cell[(r["fit_noise"], r["noise"])].append(r["metrics"][metric])
+    return {k: {c: float(np.mean(v)) for c, v in d.items()} for k, d in acc.items()}
+
+
+__all__ = ["best", "cross_noise", "condition_means", "corruption_errors", "headline", "scenario_of", "which_method_when"]

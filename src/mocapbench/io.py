@@ -17,13 +17,17 @@ from __future__ import annotations
 
 import errno
 import contextlib
-import fcntl
 import os
 import tempfile
 from pathlib import Path
 from typing import Iterator, Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 from mocapbench.errors import MocapbenchError
+
+try:  # POSIX; elsewhere the output-folder lock falls back to an exclusive lock file
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None
 
 __all__ = ["OutputError", "OutputExistsError", "Payload", "ensure_dir", "write_atomic", "write_all"]
 
@@ -279,6 +283,21 @@ def folder_lock(folder) -> Iterator[Path]:
     however it ends."""
     folder = ensure_dir(folder)
     lock_path = folder / ".mocapbench.lock"
+    busy = OutputError(f"{folder} is in use by another mocapbench run (lock {lock_path}); "
+                       "wait for it or choose another output folder", lock_path)
+    if fcntl is None:  # pragma: no cover - not POSIX: a lock file that exists while we run
+        try:
+            fd = os.open(lock_path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            raise busy from None
+        except OSError as exc:
+            raise _cannot(lock_path, exc) from None
+        try:
+            yield folder
+        finally:
+            os.close(fd)
+            _remove(lock_path)
+        return
     try:
         fh = open(lock_path, "a+")
     except OSError as exc:
@@ -287,8 +306,7 @@ def folder_lock(folder) -> Iterator[Path]:
         try:
             fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            raise OutputError(f"{folder} is in use by another mocapbench run (lock {lock_path}); "
-                              "wait for it or choose another output folder") from None
+            raise busy from None
         yield folder
     finally:
         fh.close()

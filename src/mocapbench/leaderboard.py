@@ -15,7 +15,9 @@ Protocols (the fair fight):
 
 Test conditions are the listed ``noise`` specs (``paper``, ``clean``, ``gaps@3``) plus every
 ``scenario@level`` of ``scenarios`` x ``levels`` (see :mod:`mocapbench.noise.severity`).
-``clean`` (severity 0) scores the harm a method does to good data.
+``clean`` (severity 0) scores the harm a method does to good data. For ``cross_methods`` a
+third set of cells (protocol ``cross``) scores each fit noise on each oracle condition: the
+cross-noise figure, what a method tuned for one noise does under another.
 
 A run has two phases, each a batch of independent jobs handed to an executor (local
 processes by default, or a Dask cluster): first every (method, training split, fit noise) is
@@ -76,6 +78,9 @@ class Config(BaseModel):
     protocols: List[Literal["blind", "oracle"]] = Field(default_factory=lambda: ["blind"], min_length=1)
     training_noise: str = "train-mix"
     oracle_noise: List[str] = Field(default_factory=list)  # default: every test condition but clean
+    # Methods also scored with every fit noise (the training mix and each oracle condition) on
+    # every oracle condition: the cross-noise figure (rows: training noise, columns: test noise).
+    cross_methods: List[str] = Field(default_factory=list)
     methods: List[str] = Field(default_factory=lambda: ["*"], min_length=1)
     exclude: List[str] = Field(default_factory=list)
     seeds: int = Field(5, ge=1, le=MAX_SEEDS)
@@ -306,29 +311,50 @@ def plan(config: Config, cache_root: str):
         for dataset in config.datasets:
             train = config.train_dataset or dataset
             train_opts = config.dataset_options.get(train, {})
+            # A learned method (or a fixed checkpoint) keeps its one training in every protocol.
+            retunable = not trainable and "checkpoint" not in str(params)
+
+            def fit_key_of(fit_noise: str) -> str:
+                fit_noise = fit_noise if retunable else config.training_noise
+                fit_key = stable_hash({"m": method, "p": _by_content(params), "train": data_fp[train],
+                                       "noise": fit_noise, "code": code, "common": code_common,
+                                       "fit_limit": config.fit_limit, "budget": budget,
+                                       "metric": config.tune_metric})
+                fits.setdefault(fit_key, {"key": fit_key, "cache": cache_root, "method": method,
+                                          "params": params, "train_dataset": train,
+                                          "train_options": train_opts, "noise": fit_noise,
+                                          "fit_limit": config.fit_limit, "budget": budget,
+                                          "tune_metric": config.tune_metric})
+                return fit_key
+
             for protocol in config.protocols:
-                # Oracle: tuned again per condition; a learned method keeps its one (blind) training.
-                per_condition = protocol == "oracle" and not trainable and "checkpoint" not in str(params)
                 for noise in (config.oracle_conditions() if protocol == "oracle" else tests):
-                    fit_noise = noise if per_condition else config.training_noise
-                    fit_key = stable_hash({"m": method, "p": _by_content(params), "train": data_fp[train],
-                                           "noise": fit_noise, "code": code, "common": code_common,
-                                           "fit_limit": config.fit_limit, "budget": budget,
-                                           "metric": config.tune_metric})
-                    fits.setdefault(fit_key, {"key": fit_key, "cache": cache_root, "method": method,
-                                              "params": params, "train_dataset": train,
-                                              "train_options": train_opts, "noise": fit_noise,
-                                              "fit_limit": config.fit_limit, "budget": budget,
-                                              "tune_metric": config.tune_metric})
+                    fit_noise = noise if (protocol == "oracle" and retunable) else config.training_noise
+                    fit_key = fit_key_of(fit_noise)
                     for seed in range(config.seeds):
-                        key = stable_hash({"fit": fit_key, "data": data_fp[dataset], "noise": noise, "seed": seed,
-                                           "limit": config.limit, "protocol": protocol, "label": label})
-                        cells.append({"key": key, "fit_key": fit_key, "cache": cache_root, "method": method,
-                                      "label": label, "params": params, "dataset": dataset,
-                                      "train_dataset": train, "protocol": protocol, "fit_noise": fit_noise,
-                                      "dataset_options": config.dataset_options.get(dataset, {}),
-                                      "noise": noise, "seed": seed, "limit": config.limit})
+                        cells.append(_cell(fit_key, data_fp[dataset], noise, seed, protocol, label, method,
+                                           params, dataset, train, fit_noise, config, cache_root))
+            if label in config.cross_methods and retunable:
+                for fit_noise in [config.training_noise] + config.oracle_conditions():
+                    fit_key = fit_key_of(fit_noise)
+                    for noise in config.oracle_conditions():
+                        for seed in range(config.seeds):
+                            cells.append(_cell(fit_key, data_fp[dataset], noise, seed, "cross", label, method,
+                                               params, dataset, train, fit_noise, config, cache_root))
+    unknown = sorted(set(config.cross_methods) - {label for label, _, _ in _entries(config)})
+    if unknown:
+        raise MocapbenchError(f"cross_methods {unknown} are not rows of this run")
     return list(fits.values()), cells
+
+
+def _cell(fit_key, data_fp, noise, seed, protocol, label, method, params, dataset, train, fit_noise, config,
+          cache_root) -> Dict[str, Any]:
+    key = stable_hash({"fit": fit_key, "data": data_fp, "noise": noise, "seed": seed, "limit": config.limit,
+                       "protocol": protocol, "label": label})
+    return {"key": key, "fit_key": fit_key, "cache": cache_root, "method": method, "label": label,
+            "params": params, "dataset": dataset, "train_dataset": train, "protocol": protocol,
+            "fit_noise": fit_noise, "dataset_options": config.dataset_options.get(dataset, {}),
+            "noise": noise, "seed": seed, "limit": config.limit}
 
 
 def _by_content(params: Dict[str, Any]) -> Dict[str, Any]:
@@ -384,10 +410,11 @@ def record_order(config: Config):
     """Records in a stable, readable order (protocol, data set, condition, method, seed), so a
     diff of two runs' results shows which cells moved."""
     tests = config.test_conditions()
-    protocols = list(config.protocols)
+    protocols = list(config.protocols) + ["cross"]
 
     def key(r):
-        return (protocols.index(r["protocol"]), r["dataset"], tests.index(r["noise"]), r["label"], r["seed"])
+        return (protocols.index(r["protocol"]), r["dataset"], tests.index(r["noise"]), r["label"],
+                str(r["fit_noise"]), r["seed"])
 
     return key
 

@@ -18,7 +18,7 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
     """Write the plots; return {"dataset/noise": [paths relative to the Markdown file]}."""
     from mocapbench import plots, tables
     from mocapbench.cache import Cache
-    from mocapbench.headline import headline
+    from mocapbench.headline import cross_noise, headline
     from mocapbench.metrics import metric_info
 
     out_dir = Path(out_dir)
@@ -39,6 +39,14 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
                                          out_dir / f"robustness_{_safe(dataset)}.png",
                                          title=f"{dataset}: {cfg.headline_metric} against severity (blind protocol)")
             made.setdefault(f"robustness/{dataset}", []).append(rel(path))
+
+    for (dataset, label), table in cross_noise(results["records"], cfg.headline_metric).items():
+        fit_noises = [cfg.training_noise] + cfg.oracle_conditions()
+        path = plots.plot_cross_noise(table, fit_noises, cfg.oracle_conditions(), cfg.headline_metric,
+                                      metric_info(cfg.headline_metric).get("unit", ""),
+                                      out_dir / f"cross_{_safe(dataset)}_{_safe(label)}.png",
+                                      title=f"{label} on {dataset}: tuned on one noise, scored on another")
+        made.setdefault(f"cross/{dataset}", []).append(rel(path))
 
     groups: Dict[tuple, list] = {}
     for r in rows:

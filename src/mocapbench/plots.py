@@ -11,6 +11,8 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
+from mocapbench.io import write_atomic
+
 
 def _plt():
     import matplotlib
@@ -22,12 +24,9 @@ def _plt():
 
 
 def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    tmp.replace(path)
-    return path
+    # The temp file keeps the .png suffix, so matplotlib picks the format from it.
+    return write_atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png"),
+                        overwrite=True)
 
 
 def plot_bars(rows: Sequence[dict], path: Path, title: str = "") -> Path:
@@ -105,6 +104,34 @@ def plot_robustness(heads: Sequence[dict], scenarios: Sequence[str], levels: Seq
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7)
     fig.suptitle(title or f"robustness: {metric} against severity")
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def plot_cross_noise(table: Dict[tuple, float], fit_noises: Sequence[str], tests: Sequence[str], metric: str,
+                     unit: str, path: Path, title: str = "") -> Path:
+    """A heat map: rows the fit (tuning) noise, columns the test condition, cells the metric
+    (log colour scale), each cell labelled with its value."""
+    from matplotlib.colors import LogNorm
+
+    plt = _plt()
+    grid = np.array([[table.get((f, t), np.nan) for t in tests] for f in fit_noises], dtype=float)
+    fig, ax = plt.subplots(figsize=(1.1 * len(tests) + 2.5, 0.55 * len(fit_noises) + 1.6))
+    finite = grid[np.isfinite(grid) & (grid > 0)]
+    norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size and finite.max() > finite.min() else None
+    im = ax.imshow(grid, cmap="viridis_r", norm=norm, aspect="auto")
+    for i in range(grid.shape[0]):
+        for j in range(grid.shape[1]):
+            if np.isfinite(grid[i, j]):
+                ax.text(j, i, f"{grid[i, j]:.3g}", ha="center", va="center", fontsize=7, color="w")
+    ax.set_xticks(range(len(tests)), tests, rotation=30, ha="right", fontsize=8)
+    ax.set_yticks(range(len(fit_noises)), fit_noises, fontsize=8)
+    ax.set_xlabel("test condition")
+    ax.set_ylabel("tuned on")
+    fig.colorbar(im, ax=ax, label=f"{metric} ({unit})")
+    ax.set_title(title or f"cross-noise {metric}")
     fig.tight_layout()
     out = _save(fig, path)
     plt.close(fig)

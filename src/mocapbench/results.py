@@ -23,9 +23,13 @@ IDENTITY = ("protocol", "dataset", "noise", "label")
 
 
 def identity(record: Dict[str, Any]) -> tuple:
-    """(protocol, data set, condition, row label) of a record; schema-1 records are blind rows."""
-    return (record.get("protocol", "blind"), record["dataset"], record["noise"],
-            record.get("label", record.get("method")))
+    """(protocol, data set, condition, row label) of a record; schema-1 records are blind rows.
+    A cross-noise record's label names its fit noise too (``kalman <- gaps@3``)."""
+    protocol = record.get("protocol", "blind")
+    label = record.get("label", record.get("method"))
+    if protocol == "cross":
+        label = f"{label} <- {record.get('fit_noise')}"
+    return (protocol, record["dataset"], record["noise"], label)
 
 
 def label_of(method: str, params: Optional[Dict[str, Any]] = None) -> str:

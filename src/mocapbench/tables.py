@@ -249,6 +249,12 @@ def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Opti
                          "-" if b is None else f"{b - h['mce']:+.1f}"] + [_pct(h["ce"].get(s)) for s in osc]
                 lines.append("| " + " | ".join(cells) + " |")
             out += [f"### {dataset}", "", "\n".join(lines), ""]
+    cross = [p for key, paths in plots.items() if key.startswith("cross/") for p in paths]
+    if cross:
+        out += ["## Cross-noise: tuned for one noise, scored on another", "",
+                f"Rows: the noise a method was tuned on (`{cfg.get('training_noise')}` is the blind protocol's); "
+                f"columns: the test condition; cells: `{metric}` ({unit}). The diagonal is the oracle.", ""]
+        out += [x for p in cross for x in (f"![{p}]({p})", "")]
     out += ["## Every condition", "",
             "Each cell is the mean over test clips and noise seeds with the half-width of a 95% bootstrap "
             "interval (clips and seeds resampled). The best mean per column is in bold; values equal within "
@@ -259,7 +265,8 @@ def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Opti
     out += metric_legend(names) + [""]
     groups: "OrderedDict[Tuple[str, str, str], List[dict]]" = OrderedDict()
     for r in rows:
-        groups.setdefault((r["protocol"], r["dataset"], r["noise"]), []).append(r)
+        if r["protocol"] != "cross":  # the cross-noise cells have their figure
+            groups.setdefault((r["protocol"], r["dataset"], r["noise"]), []).append(r)
     for (protocol, dataset, noise), grp in groups.items():
         n = grp[0]
         out += [f"### {protocol} · {dataset} · noise `{noise}` ({n['clips']} test clips × {n['seeds']} seeds)", "",

@@ -201,7 +201,9 @@ def register(sub) -> None:
     p.add_argument("--dataset", "-d", default=None, metavar="D",
                    help="fit the method on this data set's train/validation splits (a name or a folder of BVH)")
     add_data_option(p)
-    p.add_argument("--noise", default="paper", help="the noise model a fit tunes against (default: paper)")
+    p.add_argument("--noise", default="train-mix",
+                   help="the noise model the tuner corrupts validation clips with (default: train-mix, "
+                        "the blind protocol's mixture of every scenario and severity)")
     p.add_argument("--seed", type=seed_type(), default=0, help="seed of that noise (default: 0)")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="OUT.bvh, or a folder (several inputs)")
     p.add_argument("--positions", default=None, metavar="OUT.npy|OUT.csv",
