@@ -1,6 +1,8 @@
 """The IK solver's Gauss-Newton step (tree recursion) against dense references, and its
 resource use on deep skeletons (linear in the number of joints)."""
 
+import subprocess
+import sys
 import time
 import tracemalloc
 
@@ -180,3 +182,38 @@ def test_the_150_joint_chain_of_the_hardening_report_solves_in_bounded_memory_an
     assert np.abs(pos - truth).max() < 0.02  # 2 mm noise on each of 150 joints, 7.5 m of chain
     assert peak < 20e6, f"peak {peak / 1e6:.0f} MB"
     assert cpu < 30.0, f"{cpu:.1f} s CPU"
+
+
+def chain_bvh(n_joints: int, n_frames: int = 3, seed: int = 0) -> str:
+    """BVH text of a ``n_joints`` chain (the shape of the hardening report's 13 KB file)."""
+    lines = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0",
+             "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
+    for j in range(1, n_joints):
+        lines += [f"JOINT j{j}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Xrotation Yrotation"]
+    lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * n_joints
+    motion = np.random.default_rng(seed).uniform(-3, 3, (n_frames, 3 + 3 * n_joints))
+    lines += ["MOTION", f"Frames: {n_frames}", "Frame Time: 0.0333333"]
+    lines += [" ".join(f"{v:.4f}" for v in row) for row in motion]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_AS is POSIX")
+def test_denoise_of_the_150_joint_chain_file_runs_in_2_gb_of_address_space(tmp_path):
+    """The report's case end to end: ``mocapbench denoise`` (IK for the output's rotations
+    included) under a 2 GB address-space limit and a time limit (it took 22 GB and > 250 s)."""
+    import resource
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (2 * 1024**3, 2 * 1024**3))
+
+    src = tmp_path / "chain150.bvh"
+    src.write_text(chain_bvh(150))
+    out = tmp_path / "out.bvh"
+    cli = "import sys; from mocapbench.cli import main; sys.exit(main(sys.argv[1:]))"
+    run = subprocess.run([sys.executable, "-c", cli, "denoise", "--method", "linear-fill", str(src), "-o", str(out), "-q"],
+                         preexec_fn=limit, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    from mocapbench.datasets import bvh
+
+    result = bvh.load(out)
+    assert result.skeleton.n_joints == 150 and result.n_frames == 3
