@@ -14,7 +14,7 @@ share its mask, so they share one covariance: covariances are (J, n, n), stored 
 per-joint algebra of the fixed-filter path and the grouping of its filter calls loop over
 joints.
 
-Two ways to run the same filter:
+Three ways to run the same filter:
 
 * Fully observed, no outliers (the covariance recursion does not depend on the data, and
   converges): :func:`_steady_fixed_filter` runs the covariance recursion once for all joints
@@ -22,7 +22,13 @@ Two ways to run the same filter:
   (``scipy.signal.lfilter``, a C loop over time, one call per group of joints with equal
   coefficients) and the first and last frames, where the start and the end still matter,
   with the exact recursion on short pieces; the pieces must agree where they overlap.
-* Otherwise the time recursion is sequential. It runs through :func:`chunked_scan`, which
+* Without a gate (flagged outliers and missing entries allowed) the covariances still do not
+  depend on the measurements: the Riccati recursion runs alone, frame after frame over all
+  joints at once (:func:`_covariance_recursion`), and the states then follow a linear
+  recursion with known coefficients, solved exactly by :func:`linear_scan` (chunks stepped
+  at once from zero, then corrected by their true starts); the RTS smoother's backward pass
+  is such a linear recursion too, whatever the forward pass.
+* With the gate the time recursion is sequential. It runs through :func:`chunked_scan`, which
   cuts time into chunks and steps all chunks at once: each chunk starts from a guess, then
   from the end of the chunk before it, and stops where its state merges with the first
   round's (to :data:`RTOL`); a Kalman filter forgets its start exponentially, so that takes a
@@ -56,7 +62,7 @@ from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy import linalg, signal, stats
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from mocapbench.errors import InputError
 
@@ -455,7 +461,9 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
     :func:`prior`. ``gate`` is a chi-square probability or None. ``flagged`` (T, J) marks
     observed measurements known to be outliers; outliers (flagged or gated) are measured
     with standard deviation ``outlier_noise`` (m), or skipped when it is None. Values of
-    ``z`` where ``mask`` is False are never read.
+    ``z`` where ``mask`` is False are never read. Without a gate the states come from
+    :func:`linear_scan` (causal: frame t reads frames <= t only); a ``chunk`` length forces
+    the iterative :func:`chunked_scan` instead.
     """
     z = np.asarray(z, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
@@ -483,6 +491,19 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
         (x,), _ = chunked_scan(_steady_step(mod, K_table), (x0,), fresh((x0,)), (z, index), tails=(1,), chunk=chunk,
                                weights=(mod.wx,))
         return FilterResult(x, P_table, index, mask)
+    if thr is None and chunk is None:
+        good = mask & ~np.asarray(flagged, dtype=bool) if flags else mask
+        outlier = mask & ~good
+        use = good | outlier if R_out is not None else good
+        R_t = np.where(outlier, R_out, mod.R[None, :]) if R_out is not None and flags else None
+        P_all, K_all = _covariance_recursion(mod, P0, use, R_t)
+        # x_t = (I - K_t H) F x_{t-1} + K_t z_t: linear in the state, with the gains known
+        A = np.broadcast_to(mod.F.ravel(), P_all.shape).copy()
+        for i in range(n):
+            for j in range(n):
+                A[..., i * n + j] -= K_all[..., i] * mod.F[0, j]
+        x = linear_scan(A, K_all[:, :, None, :] * z[..., None], x0)
+        return FilterResult(x, P_all, np.arange(T), good)
     start: tuple = (x0, P0)
     inputs: tuple = (z, mask)
     tails: tuple = (1, 1)
@@ -499,6 +520,86 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
     states, extra = chunked_scan(_forward_step(mod, thr, L, R_out, flags), start, fresh(start), inputs,
                                  tails=tails, chunk=chunk, weights=weights)
     return FilterResult(states[0], states[1], np.arange(T), *extra)
+
+
+def _covariance_recursion(mod: _Model, P0: np.ndarray, use: np.ndarray, R_t: Optional[np.ndarray]):
+    """(T, J, n*n) filtered covariances and (T, J, n) gains where they do not depend on the
+    data (no gate): the predict/update of :meth:`_Model.update_cov` frame after frame,
+    vectorised over joints; ``R_t`` (T, J) the measurement variances, None for the joints'
+    own."""
+    T, J = use.shape
+    n = mod.n
+    Ps = np.empty((T, J, n * n))
+    Ks = np.empty((T, J, n))
+    R = np.broadcast_to(mod.R, (T, J)) if R_t is None else R_t
+    used = use.astype(np.float64)
+    FF, Q = mod.FF, mod.Q
+    Pp = np.empty((J, n * n))
+    outer = np.empty((J, n, n))
+    S = np.empty(J)
+    P = P0
+    for t in range(T):  # sequential in time (the Riccati recursion): the ops of update_cov, in place
+        np.matmul(P, FF, out=Pp)
+        Pp += Q
+        p0 = Pp[:, :n]
+        np.add(Pp[:, 0], R[t], out=S)
+        w = np.divide(used[t], S, out=S)
+        np.multiply(p0[:, :, None], p0[:, None, :], out=outer)
+        P = Ps[t]
+        np.multiply(outer.reshape(J, n * n), w[:, None], out=P)
+        np.subtract(Pp, P, out=P)
+        np.multiply(p0, w[:, None], out=Ks[t])
+    return Ps, Ks
+
+
+def _apply_flat(A: np.ndarray, x: np.ndarray, n: int) -> np.ndarray:
+    """(..., J, 3, n) states times (..., J, n*n) row-major matrices (one per joint)."""
+    out = np.empty(np.broadcast_shapes(A.shape[:-1] + (1, n), x.shape))
+    for i in range(n):
+        acc = A[..., None, i * n] * x[..., 0]
+        for k in range(1, n):
+            acc += A[..., None, i * n + k] * x[..., k]
+        out[..., i] = acc
+    return out
+
+
+def linear_scan(A: np.ndarray, b: np.ndarray, x0: np.ndarray, chunk: Optional[int] = None) -> np.ndarray:
+    """(T, J, 3, n) states of the linear recursion ``x_t = A_t x_{t-1} + b_t`` from ``x0``
+    (J, 3, n); ``A`` (T, J, n*n) row-major, one matrix per joint and frame, ``b`` (T, J, 3, n).
+
+    Exact, not iterative: time is cut into chunks stepped all at once from a zero state, with
+    the product of each chunk's matrices so far; the chunks' true starts then follow one
+    after another (one step per chunk), and every state is its chunk's zero-start state plus
+    that product times the chunk's true start. Rounding aside this is the sequential loop.
+    """
+    T = b.shape[0]
+    n = b.shape[-1]
+    if T == 0:
+        return np.empty_like(b)
+    L = max(16, int(np.ceil(np.sqrt(T)))) if chunk is None else max(1, int(chunk))
+    L = min(L, T)
+    C = -(-T // L)
+    pad = C * L - T
+    eye = np.eye(n).ravel()
+    if pad:  # identity steps after the end: they change nothing that is kept
+        A = np.concatenate([A, np.broadcast_to(eye, (pad,) + A.shape[1:])])
+        b = np.concatenate([b, np.zeros((pad,) + b.shape[1:])])
+    # step-major: row i holds step i of every chunk, so each step reads contiguous memory
+    Ac = np.ascontiguousarray(A.reshape((C, L) + A.shape[1:]).swapaxes(0, 1))
+    bc = np.ascontiguousarray(b.reshape((C, L) + b.shape[1:]).swapaxes(0, 1))
+    p = np.empty(bc.shape)  # zero-start states (L, C, J, 3, n)
+    M = np.empty(Ac.shape)  # products A_t .. A_first of each chunk (L, C, J, n*n)
+    p[0] = bc[0]
+    M[0] = Ac[0]
+    for i in range(1, L):  # all chunks at once
+        np.add(_apply_flat(Ac[i], p[i - 1], n), bc[i], out=p[i])
+        M[i] = _matmul_flat(Ac[i], M[i - 1], n)
+    starts = np.empty((C,) + b.shape[1:])  # the true state before each chunk
+    starts[0] = x0
+    for c in range(1, C):
+        starts[c] = p[-1, c - 1] + _apply_flat(M[-1, c - 1], starts[c - 1], n)
+    x = p + _apply_flat(M, starts[None], n)
+    return x.swapaxes(0, 1).reshape((C * L,) + b.shape[1:])[:T]
 
 
 class FilterStepper:
@@ -614,10 +715,16 @@ def rts_smooth(res: FilterResult, model: str, dt: float, q, chunk: Optional[int]
     G[:-1] = _matmul_flat(PFt, _inv_flat(mod.predict_cov(P), n), n)
     index = res.P_index.copy()
     index[-1] = len(P)
-    (xs,), _ = chunked_scan(_backward_step(mod, G), (np.zeros((J, 3, n)),),
-                            lambda first: (x[T - first],),  # chunk starting at reversed step s ends at frame T-s
-                            (x[::-1], index[::-1]), tails=(1,), chunk=chunk, weights=(mod.wx,))
-    return xs[::-1]
+    if chunk is not None:  # the iterative chunked scan, kept for comparison
+        (xs,), _ = chunked_scan(_backward_step(mod, G), (np.zeros((J, 3, n)),),
+                                lambda first: (x[T - first],),  # chunk starting at reversed step s ends at frame T-s
+                                (x[::-1], index[::-1]), tails=(1,), chunk=chunk, weights=(mod.wx,))
+        return xs[::-1]
+    # xs_t = G_t xs_{t+1} + (xf_t - G_t F xf_t): linear in reversed time, G = 0 at the last frame
+    Gt = G[index[::-1]]
+    xr = x[::-1]
+    b = xr - _apply_flat(Gt, mod.predict_state(xr), n)
+    return linear_scan(Gt, b, np.zeros((J, 3, n)))[::-1]
 
 
 # -- the fully observed case: a fixed linear filter ------------------------------------------
@@ -740,6 +847,17 @@ def _steady_fixed_filter(z, mask, model: str, dt: float, q, r, x0, P0, smoother:
     return result
 
 
+_CONTROLLER = []
+
+
+def _blas_single_thread():
+    """A context limiting BLAS to one thread; the controller (slow to build: it inspects the
+    loaded libraries) is built once."""
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1, user_api="blas")
+
+
 def kalman(z, mask, fps: float, q, r, model: str = "cv", gate: Optional[float] = None, smoother: bool = True,
            x0=None, P0=None, chunk: Optional[int] = None, fixed: bool = True, flagged=None,
            outlier_noise: Optional[float] = None) -> np.ndarray:
@@ -763,7 +881,7 @@ def kalman(z, mask, fps: float, q, r, model: str = "cv", gate: Optional[float] =
             raise InputError(f"flagged must have the mask's shape {mask.shape}, got {flagged.shape}")
         if not np.any(flagged & mask):
             flagged = None
-    with threadpool_limits(1, user_api="blas"):
+    with _blas_single_thread():
         if fixed and gate is None and flagged is None and z.ndim == 3 and mask.shape == z.shape[:2]:
             out = _steady_fixed_filter(z, mask, model, dt, q, r, x0, P0, smoother)
             if out is not None:
