@@ -223,26 +223,58 @@ def fill_track(
     cutoff))`` (a first-order low-pass at ``cutoff`` Hz; 0 holds); an unobserved entry holds.
     Before a joint's first trusted entry: ``before`` ((J, 3), zeros when None).
 
-    The recursion runs over frames, vectorized over joints (each frame depends on the last).
+    The recursion is linear, so it runs as :func:`first_order_scan` (exact; vectorized over
+    joints and over chunks of frames).
     """
     x, mask = check_positions(x, mask)
     trusted = mask if trusted is None else (np.asarray(trusted, dtype=bool) & mask)
-    n_frames, n_joints, _ = x.shape
+    n_joints = x.shape[1]
     if cutoff <= 0:
         return fill_hold(x, trusted, before=before)
     alpha = 1.0 / (1.0 + float(fps) / (2.0 * np.pi * float(cutoff)))
     est = np.zeros((n_joints, 3)) if before is None else np.array(np.broadcast_to(before, (n_joints, 3)), dtype=np.float64)
     # est_t = a_t est_{t-1} + b_t: (a, b) = (0, x) trusted, (1 - alpha, alpha x) distrusted
-    # after the first trusted entry, (1, 0) otherwise. Coefficients at once, then the loop.
+    # after the first trusted entry, (1, 0) otherwise. Coefficients at once, then the scan.
     started = np.cumsum(trusted, axis=0) > 0
     move = mask & ~trusted & started
     a = np.where(trusted, 0.0, np.where(move, 1.0 - alpha, 1.0))[..., None]
     b = np.where(trusted[..., None], x, np.where(move[..., None], alpha * x, 0.0))
-    out = np.empty_like(x)
-    for t in range(n_frames):
-        est = a[t] * est + b[t]
-        out[t] = est
-    return out
+    return first_order_scan(a, b, est)
+
+
+def first_order_scan(a: np.ndarray, b: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """(T, ...) states of ``x_t = a_t x_{t-1} + b_t`` from ``start``; ``a`` broadcasts
+    against ``b`` (T, ...). Exact, not iterative, and causal: time is cut into chunks stepped
+    all at once from zero with the running product of their ``a``; each chunk's true start
+    then follows from the one before (one step per chunk), and every state is its zero-start
+    value plus that product times the start. Rounding aside this is the sequential loop."""
+    b = np.asarray(b, dtype=np.float64)
+    a = np.broadcast_to(np.asarray(a, dtype=np.float64), b.shape[:1] + np.shape(a)[1:])
+    T = b.shape[0]
+    if T == 0:
+        return np.empty_like(b)
+    L = max(16, int(np.ceil(np.sqrt(T))))
+    L = min(L, T)
+    C = -(-T // L)
+    pad = C * L - T
+    if pad:  # steps after the end change nothing that is kept
+        a = np.concatenate([a, np.ones((pad,) + a.shape[1:])])
+        b = np.concatenate([b, np.zeros((pad,) + b.shape[1:])])
+    ac = np.ascontiguousarray(a.reshape((C, L) + a.shape[1:]).swapaxes(0, 1))  # (L, C, ...)
+    bc = np.ascontiguousarray(b.reshape((C, L) + b.shape[1:]).swapaxes(0, 1))
+    p = np.empty(bc.shape)
+    prod = np.empty(ac.shape)
+    p[0], prod[0] = bc[0], ac[0]
+    for i in range(1, L):  # every chunk at once
+        np.multiply(ac[i], p[i - 1], out=p[i])
+        p[i] += bc[i]
+        np.multiply(ac[i], prod[i - 1], out=prod[i])
+    starts = np.empty((C,) + b.shape[1:])
+    starts[0] = start
+    for c in range(1, C):
+        starts[c] = p[-1, c - 1] + prod[-1, c - 1] * starts[c - 1]
+    x = p + prod * starts[None]
+    return x.swapaxes(0, 1).reshape((C * L,) + b.shape[1:])[:T]
 
 
 def pad_edges(x: np.ndarray, n: int, mode: str = "odd") -> np.ndarray:
