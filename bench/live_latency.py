@@ -23,19 +23,20 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
 from mocapbench import live
 from mocapbench.cli.replay import load_frames
 from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.methods import create_method
 
 
 def _method(name: str, skeleton, fps: float):
-    from mocapbench.methods import create_method
-
     if name.startswith("gru"):
         return create_method(name, device="cpu").initialise(skeleton, fps)
     return create_method(name)
@@ -119,9 +120,6 @@ def main() -> int:
     args = p.parse_args()
     if args.serve:
         return serve(args)
-    import tempfile
-    from pathlib import Path
-
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for fps in args.fps:

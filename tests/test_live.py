@@ -3,6 +3,9 @@ loopback (replay -> stream -> a test inlet) equals offline denoise; faults keep 
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import threading
 import time
 
@@ -10,6 +13,9 @@ import numpy as np
 import pytest
 
 from mocapbench import live
+from mocapbench.cli import main
+from mocapbench.datasets import bvh as bvhfile
+from mocapbench.datasets.bvh_samples import cmu_style_bvh
 from mocapbench.datasets.representation import to_world
 from mocapbench.errors import MocapbenchError, ParameterError
 from mocapbench.methods import create_method
@@ -273,30 +279,22 @@ def test_a_stream_without_a_skeleton_is_an_input_error():
 
 def test_cli_replay_then_stream_records_a_bvh(tmp_path, capsys):
     _lsl()
-    import json
-    import subprocess
-    import sys
-
-    from mocapbench.cli import main
-    from mocapbench.datasets import bvh as bvhfile
-    from mocapbench.datasets.bvh_samples import cmu_style_bvh
-
     capture = tmp_path / "capture.bvh"
     capture.write_text(cmu_style_bvh(120, 120, 0))
     name = f"cli-{time.monotonic_ns()}"
     replay = subprocess.Popen([sys.executable, "-m", "mocapbench.cli", "replay", str(capture), "--noise", "paper",
-                               "--stream", name, "--loop", "--rate", "2"], stderr=subprocess.PIPE, text=True)
+                               "--stream", name, "--wait", "30", "--rate", "2"], stderr=subprocess.PIPE, text=True)
     try:
         out = tmp_path / "clean.bvh"
         args = ["stream", "--method", "kalman-causal", "--in", name, "--out", name + "-clean", "--record", str(out),
-                "--frames", "150", "--timeout", "20"]
+                "--exit-after", "1", "--timeout", "20"]
         assert main(args) == 0
         summary = json.loads(capsys.readouterr().out)
-        assert summary["frames_in"] == summary["frames_out"] == 150
+        assert summary["frames_in"] == summary["frames_out"] == 120  # the whole clip: replay waited for it
         assert summary["missing"] > 0 and summary["latency_ms"]["p50"] > 0
         written = bvhfile.load(out)
         source = bvhfile.load(capture)
-        assert written.n_frames == 150 and written.names == source.names and written.fps == source.fps
+        assert written.n_frames == 120 and written.names == source.names and written.fps == source.fps
         assert np.isfinite(written.motion).all()
         assert main(args) == 2  # the record exists: never replaced without --force
         assert "already exists" in capsys.readouterr().err

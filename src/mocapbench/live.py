@@ -39,12 +39,18 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from mocapbench import denoise as dn
+from mocapbench._optional import require
+from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.errors import InputError, MocapbenchError, ParameterError
+from mocapbench.methods._gapfill import rest_pose
+from mocapbench.methods.base import Chain
 
 #: history kept by a look-ahead run before the frames it looks ahead to
 LOOKAHEAD_HISTORY = 120
@@ -112,8 +118,6 @@ class _LookaheadStepper:
 
 
 def _stepper(method, skeleton, fps: float, lookahead: int, history: int):
-    from mocapbench.methods.base import Chain
-
     label = getattr(method, "name", "") or type(method).__name__
     if method.causal:
         if lookahead:
@@ -302,8 +306,6 @@ class LiveProcessor:
     def warm_up(self) -> None:
         """Run one frame of the rest pose through and reset: first calls (imports, caches,
         a network's first pass) are paid before the first real frame."""
-        from mocapbench.methods._gapfill import rest_pose
-
         self.denoiser.step(rest_pose(self.denoiser.skeleton), np.ones(self.denoiser.J, bool))
         self.denoiser.flush()
         self.reset()
@@ -330,8 +332,7 @@ class LiveProcessor:
 
 # -- Lab Streaming Layer ----------------------------------------------------------------
 def pylsl():
-    from mocapbench._optional import require
-
+    """The ``pylsl`` module, or a one-line error naming the ``live`` extra."""
     return require("pylsl", extra="live", purpose="live streaming (mocapbench replay / stream)")
 
 
@@ -447,7 +448,7 @@ def replay(outlet, frames: np.ndarray, fps: float, *, rate: float = 1.0, loop: b
 
 def run_stream(processor: LiveProcessor, inlet, outlet, *, stop: Optional[threading.Event] = None,
                lost_after: float = 1.0, status: Optional[Callable[[str], None]] = None,
-               status_every: float = 0.5, max_frames: Optional[int] = None,
+               status_every: float = 0.5, max_frames: Optional[int] = None, exit_after: Optional[float] = None,
                log: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> LiveStats:
     """Receive samples from ``inlet`` (:func:`open_inlet`), clean them and push them to ``outlet``
     with the source's timestamps, until ``stop`` is set (or ``max_frames`` came in).
@@ -456,7 +457,8 @@ def run_stream(processor: LiveProcessor, inlet, outlet, *, stop: Optional[thread
     it comes back (same source id), which is reported and starts a new segment
     (:meth:`LiveProcessor.reset`). A timestamp gap of more than 1.5 frame periods counts the
     frames missing in it as dropped. Latency is the LSL clock at publication minus the
-    source timestamp (corrected for the source's clock offset).
+    source timestamp (corrected for the source's clock offset). With ``exit_after``, a
+    source silent that many seconds ends the run instead.
     """
     lsl = pylsl()
     name = inlet.info().name()
@@ -480,6 +482,9 @@ def run_stream(processor: LiveProcessor, inlet, outlet, *, stop: Optional[thread
                 sample, ts = None, None
             now = time.monotonic()
             if sample is None:
+                if exit_after is not None and stats.frames_in and now - last_seen > exit_after:
+                    log(f"source {name!r} silent for {exit_after:g} s: stopping")
+                    break
                 if not lost and stats.frames_in and now - last_seen > lost_after:
                     lost = True
                     log(f"source {name!r} lost: waiting for it to come back")
@@ -532,11 +537,6 @@ def record_bvh(description: StreamDescription, frames: Sequence[np.ndarray], pat
     writer of ``mocapbench denoise`` (:func:`mocapbench.denoise.positions_to_bvh`), atomically,
     never over an existing file without ``force``. The skeleton comes from ``skeleton_file``
     or the hierarchy in the stream's description."""
-    from pathlib import Path
-
-    from mocapbench import denoise as dn
-    from mocapbench.datasets import bvh as bvhfile
-
     if not frames:
         raise MocapbenchError(f"no cleaned frames to record in {path}")
     if skeleton_file is not None:
@@ -559,8 +559,6 @@ def record_bvh(description: StreamDescription, frames: Sequence[np.ndarray], pat
 
 def hierarchy_text(path) -> str:
     """The HIERARCHY part of a BVH file (everything before MOTION)."""
-    from mocapbench.datasets import bvh as bvhfile
-
     text = bvhfile._read_text(path)
     cut = text.find("MOTION")
     if cut < 0:

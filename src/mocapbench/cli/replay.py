@@ -6,7 +6,8 @@ each frame stamped with the time it is due. With ``--noise`` the clip is first c
 a registered noise model (reproducibly by ``--seed`` and the file's name); unobserved joints
 are sent as NaN. The stream's description carries the channel labels, units, skeleton, frame
 rate and the file's BVH hierarchy (:func:`mocapbench.live.stream_info`), so ``mocapbench
-stream`` needs nothing else. Ctrl-C stops it.
+stream`` needs nothing else. ``--wait S`` holds the first frame until a receiver connects
+(so it gets the whole clip). Ctrl-C stops it.
 """
 
 from __future__ import annotations
@@ -52,6 +53,9 @@ def run(args) -> int:
     print(f"replay: {args.capture} {what} as stream {args.stream!r}: {capture.skeleton.n_joints} joints, "
           f"{len(frames)} frames at {capture.fps * args.rate:g} fps{' (looping)' if args.loop else ''}",
           file=sys.stderr)
+    if args.wait:
+        print(f"replay: waiting up to {args.wait:g} s for a receiver", file=sys.stderr)
+        outlet.wait_for_consumers(args.wait)
     try:
         pushed = live.replay(outlet, frames, capture.fps, rate=args.rate, loop=args.loop)
     except KeyboardInterrupt:
@@ -70,5 +74,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=seed_type(), default=0, help="seed of the noise (default: 0)")
     p.add_argument("--rate", type=float, default=1.0, help="speed factor on the file's frame rate (default: 1)")
     p.add_argument("--loop", action="store_true", help="repeat the clip until stopped")
+    p.add_argument("--wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a receiver before the first frame (default: send at once)")
     p.add_argument("--units", default=None, help="the file's units (m, cm, mm, in; default: detected)")
     p.set_defaults(func=run)

@@ -11,7 +11,8 @@ dropped, malformed, latency p50/p99) updates on stderr.
 Faults never stop it: a silent source is reported lost and picked up again when it comes
 back (a new segment: the filter restarts); a sample of the wrong length, NaN or values beyond
 ``--max-abs`` metres marks joints missing and is counted; a gap in the timestamps counts its
-frames as dropped. Ctrl-C (or ``--frames N``) stops it cleanly; with ``--record`` the cleaned
+frames as dropped. Ctrl-C (or ``--frames N``, or ``--exit-after S`` seconds of a silent
+source) stops it cleanly; with ``--record`` the cleaned
 motion is then written as a BVH through the same IK writer as ``mocapbench denoise``,
 atomically, never over an existing file without ``--force``. The summary (JSON on stdout)
 has the counts and the latency figures.
@@ -70,7 +71,7 @@ def run(args) -> int:
     stop = threading.Event()
     try:
         live.run_stream(processor, inlet, outlet, stop=stop, lost_after=args.lost_after, status=status,
-                        max_frames=args.frames)
+                        max_frames=args.frames, exit_after=args.exit_after)
     except KeyboardInterrupt:
         stop.set()
     if tty:
@@ -108,6 +109,8 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=float, default=10.0, metavar="S", help="wait this long for the input stream")
     p.add_argument("--lost-after", type=float, default=1.0, metavar="S",
                    help="a source silent this long is reported lost (default: 1 s)")
+    p.add_argument("--exit-after", type=float, default=None, metavar="S",
+                   help="stop when the source has been silent S seconds (default: wait for it to come back)")
     p.add_argument("--max-abs", type=float, default=100.0, metavar="M",
                    help="a coordinate beyond this many metres is no measurement (default: 100)")
     p.set_defaults(func=run)
