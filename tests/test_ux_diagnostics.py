@@ -70,12 +70,30 @@ def test_moving_clean_motion_warns_and_moving_the_root_far_warns():
     x = _still()
     d = dg.diagnose(x, x + [0.01, 0, 0], PARENTS, 30.0, NAMES)  # everything 1 cm sideways
     assert d["clean"]["change_mean_mm"] == pytest.approx(10.0)
+    assert d["clean"]["motion_change_mm"] == pytest.approx(10.0)  # a shift is all low frequency
     assert len(d["warnings"]) == 1 and d["warnings"][0].startswith(
-        "the method moved clean-looking stretches (100% of joint-frames) by 10.0 mm on average, more than 5 mm")
+        "the method changed the motion of clean-looking stretches (100% of joint-frames) by 10.0 mm on "
+        "average below 6 Hz, more than 5 mm")
     d = dg.diagnose(x, x + [0.01, 0, 0], PARENTS, 30.0, NAMES, clean_tol_mm=20.0)
     assert d["warnings"] == []
     d = dg.diagnose(x, x + [0.08, 0, 0], PARENTS, 30.0, NAMES)
     assert any(w.startswith("the method moved the root by up to 80 mm (more than 50 mm)") for w in d["warnings"])
+
+
+def test_removing_only_jitter_is_not_a_motion_change():
+    fps, t = 100.0, 200
+    time = np.arange(t) / fps
+    clean = _still(t)
+    clean[:, :, 2] += 0.5 * time[:, None]  # walking forwards at 0.5 m/s
+    noisy = clean.copy()
+    noisy[:, 1:, 0] += 0.012 * np.sin(2 * np.pi * 12 * time)[:, None]  # 12 Hz, 12 mm, not the root
+    d = dg.diagnose(noisy, clean, PARENTS, fps, NAMES)
+    assert d["per_joint"][2]["change_mean_mm"] > 5.0  # it moved the joints by more than the tolerance...
+    assert d["per_joint"][2]["motion_change_mm"] < 0.1 * d["per_joint"][2]["change_mean_mm"]
+    assert d["warnings"] == []  # ...but only by the jitter it removed
+    assert d["totals"]["jitter_mm"][1] == pytest.approx(0.0, abs=1e-9)
+    low, high = dg.split_bands(noisy, fps)
+    np.testing.assert_allclose(low + high, noisy, atol=1e-12)
 
 
 def test_clean_looking_excludes_outliers_missing_and_broken_bones():
@@ -103,7 +121,7 @@ def test_markdown_report_lists_every_joint():
     assert "## Warnings" in text and "## Per joint" in text
     rows = [line for line in text.splitlines() if line.startswith("| ") and "joint" not in line]
     assert [r.split(" | ")[0][2:] for r in rows] == NAMES
-    assert "| Head | 10 | 10 @0 |" in text
+    assert "| Head | 10 | 10 @0 | 10 |" in text
 
 
 @pytest.fixture()
@@ -118,7 +136,7 @@ def test_denoise_summary_and_reports(capture, tmp_path, capsys):
     md = tmp_path / "report.md"
     assert main(["denoise", str(capture), "-m", "savgol", "--units", "cm", "-o", str(out), "--report", str(md)]) == 0
     text = capsys.readouterr().out
-    for label in ("changed", "clean parts", "jitter", "bones", "outliers", "root", "report"):
+    for label in ("changed", "motion", "jitter", "bones", "outliers", "root", "report"):
         assert f"\n  {label:<11} " in text
     report = md.read_text()
     assert "## Per joint" in report and "take.bvh" in report

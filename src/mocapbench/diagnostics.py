@@ -15,13 +15,16 @@ jitter
     the RMS of the motion above ``cutoff_hz`` (the line through the first and last frames
     removed, then an FFT high-pass): human movement lies mostly below 6 Hz, so this is noise.
 change
-    how far the method moved the joint (mean, max, the frame of the max).
+    how far the method moved the joint (mean, max, the frame of the max), and the part of that
+    change below ``cutoff_hz``, the *motion change*: a smoother that only removes jitter moves
+    a joint by the jitter it removes, all of it above the cut-off; a method that also shifts,
+    lags or reshapes the movement shows it here.
 
 A joint-frame is *clean-looking* when the input has no velocity or acceleration outlier within
 ``CLEAN_MARGIN`` frames of it, its bone length is within ``BONE_TOL`` of its median and it was
-not missing. A method that moves clean-looking stretches by more than ``clean_tol_mm`` on
-average is changing motion that needed no help; one that moves the root by more than
-``root_tol_mm`` changed where the performer went. Both raise a warning.
+not missing. A method whose motion change on clean-looking stretches is more than
+``clean_tol_mm`` on average is changing motion that needed no help; one that moves the root by
+more than ``root_tol_mm`` changed where the performer went. Both raise a warning.
 """
 
 from __future__ import annotations
@@ -107,16 +110,26 @@ def outlier_frames(x: np.ndarray, fps: float, speed_thr: np.ndarray, accel_thr: 
     return fast, jerk
 
 
-def jitter_rms(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ) -> np.ndarray:
-    """(J,) RMS (same unit as ``x``) of each joint's motion above ``cutoff_hz``."""
+def split_bands(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ):
+    """(low, high) with ``low + high == x``: ``high`` the content of each (T, ...) track above
+    ``cutoff_hz`` (FFT, after removing the line through the first and last frames, so the
+    wrap-around has no step), ``low`` the rest, the line included."""
     t = len(x)
     if t < 4:
-        return np.zeros(x.shape[1])
-    ramp = np.linspace(0.0, 1.0, t)[:, None, None]
-    flat = x - (x[:1] + ramp * (x[-1:] - x[:1]))  # no step at the wrap-around
-    spec = np.fft.rfft(flat, axis=0)
+        return x.copy(), np.zeros_like(x)
+    ramp = np.linspace(0.0, 1.0, t).reshape((t,) + (1,) * (x.ndim - 1))
+    line = x[:1] + ramp * (x[-1:] - x[:1])
+    spec = np.fft.rfft(x - line, axis=0)
     spec[np.fft.rfftfreq(t, d=1.0 / fps) <= cutoff_hz] = 0.0
     high = np.fft.irfft(spec, n=t, axis=0)
+    return x - high, high
+
+
+def jitter_rms(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ) -> np.ndarray:
+    """(J,) RMS (same unit as ``x``) of each joint's motion above ``cutoff_hz``."""
+    if len(x) < 4:
+        return np.zeros(x.shape[1])
+    high = split_bands(x, fps, cutoff_hz)[1]
     return np.sqrt((high ** 2).sum(axis=-1).mean(axis=0))
 
 
@@ -170,6 +183,7 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
     spread = {"before": bone_spread(before, parents), "after": bone_spread(after, parents)}
     jitter = {"before": jitter_rms(before, fps, cutoff_hz), "after": jitter_rms(after, fps, cutoff_hz)}
     change = np.linalg.norm(after - before, axis=-1)  # (T, J) metres
+    motion = np.linalg.norm(split_bands(after - before, fps, cutoff_hz)[0], axis=-1)  # below the cut-off
     worst = change.argmax(axis=0) if t else np.zeros(j, dtype=int)
 
     per_joint = []
@@ -179,6 +193,7 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
             "change_mean_mm": float(change[:, i].mean() * 1000) if t else 0.0,
             "change_max_mm": float(change[worst[i], i] * 1000) if t else 0.0,
             "change_max_frame": int(worst[i]),
+            "motion_change_mm": float(motion[:, i].mean() * 1000) if t else 0.0,
             "bone_spread_mm": [_mm([spread["before"][i]])[0], _mm([spread["after"][i]])[0]],
             "speed_outliers": [int(counts["before"][0][i]), int(counts["after"][0][i])],
             "accel_outliers": [int(counts["before"][1][i]), int(counts["after"][1][i])],
@@ -189,6 +204,7 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
     flat_max = int(change.argmax()) if change.size else 0
     clean = clean_looking(before, parents, fps, missing, speed_thr, accel_thr)
     clean_change = float(change[clean].mean() * 1000) if clean.any() else None
+    clean_motion = float(motion[clean].mean() * 1000) if clean.any() else None
     root_change = change[:, 0] * 1000
     path = {k: float(np.linalg.norm(np.diff(x[:, 0], axis=0), axis=-1).sum()) for k, x in
             (("before", before), ("after", after))}
@@ -198,6 +214,7 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
                    "max_mm": float(change.max() * 1000) if change.size else 0.0,
                    "max_joint": names[flat_max % j] if change.size else None,
                    "max_frame": flat_max // j if change.size else None,
+                   "motion_mean_mm": float(motion.mean() * 1000) if motion.size else 0.0,
                    "frames": [[int(f), float(per_frame[f] * 1000)] for f in order]},
         "totals": {
             "bone_spread_mm": [float(np.nanmean(spread[k]) * 1000) if np.isfinite(spread[k]).any() else 0.0
@@ -209,7 +226,8 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
         "root": {"change_mean_mm": float(root_change.mean()) if t else 0.0,
                  "change_max_mm": float(root_change.max()) if t else 0.0,
                  "path_m": [path["before"], path["after"]]},
-        "clean": {"fraction": float(clean.mean()) if clean.size else 0.0, "change_mean_mm": clean_change},
+        "clean": {"fraction": float(clean.mean()) if clean.size else 0.0, "change_mean_mm": clean_change,
+                  "motion_change_mm": clean_motion},
         "per_joint": per_joint,
         "settings": {"cutoff_hz": cutoff_hz, "clean_tol_mm": clean_tol_mm, "root_tol_mm": root_tol_mm},
     }
@@ -220,11 +238,12 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
 def warnings_for(d: Dict[str, Any]) -> List[str]:
     """The warnings a diagnosis raises (see the module docstring)."""
     s, out = d["settings"], []
-    clean = d["clean"]["change_mean_mm"]
+    clean = d["clean"]["motion_change_mm"]
     if clean is not None and clean > s["clean_tol_mm"]:
-        out.append(f"the method moved clean-looking stretches ({d['clean']['fraction']:.0%} of joint-frames) by "
-                   f"{clean:.1f} mm on average, more than {s['clean_tol_mm']:g} mm: it changes motion that "
-                   "needed no help (try gentler parameters or another method)")
+        out.append(f"the method changed the motion of clean-looking stretches ({d['clean']['fraction']:.0%} of "
+                   f"joint-frames) by {clean:.1f} mm on average below {s['cutoff_hz']:g} Hz, more than "
+                   f"{s['clean_tol_mm']:g} mm: it reshapes movement that needed no help (try gentler "
+                   "parameters or another method)")
     if d["root"]["change_max_mm"] > s["root_tol_mm"]:
         out.append(f"the method moved the root by up to {d['root']['change_max_mm']:.0f} mm (more than "
                    f"{s['root_tol_mm']:g} mm): the performer's path changed")

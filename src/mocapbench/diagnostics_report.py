@@ -15,7 +15,10 @@ from mocapbench.diagnostics import most_changed
 
 
 def _f(x: Optional[float], digits: int = 3) -> str:
-    return "-" if x is None else f"{x:.{digits}g}"
+    """A millimetre figure; below a micrometre is 0 (rounding noise of rigid bones)."""
+    if x is None:
+        return "-"
+    return "0" if abs(x) < 1e-3 else f"{x:.{digits}g}"
 
 
 def _pair(p: Sequence, digits: int = 3) -> str:
@@ -26,12 +29,13 @@ def summary_lines(d: Dict[str, Any]) -> List[str]:
     """Indented lines for the denoise summary (``label  text``)."""
     c, t, r = d["change"], d["totals"], d["root"]
     top = ", ".join(f"{j['joint']} {j['change_mean_mm']:.3g}" for j in most_changed(d))
-    clean = d["clean"]["change_mean_mm"]
+    cut = f"{d['settings']['cutoff_hz']:g} Hz"
     lines = [
         f"  changed     {c['mean_mm']:.3g} mm mean, {c['max_mm']:.3g} mm max ({c['max_joint']}, frame "
         f"{c['max_frame']}); most moved (mm mean): {top}",
-        f"  clean parts {d['clean']['fraction']:.0%} of joint-frames look clean; moved {_f(clean)} mm mean there",
-        f"  jitter      above {d['settings']['cutoff_hz']:g} Hz: {_pair(t['jitter_mm'])} mm RMS (mean over joints)",
+        f"  motion      below {cut} (the movement, not jitter) changed {c['motion_mean_mm']:.3g} mm mean; "
+        f"{_f(d['clean']['motion_change_mm'])} mm on the clean-looking {d['clean']['fraction']:.0%} of joint-frames",
+        f"  jitter      above {cut}: {_pair(t['jitter_mm'])} mm RMS (mean over joints)",
         f"  bones       length spread {_pair(t['bone_spread_mm'])} mm (std over frames, mean over bones)",
         f"  outliers    velocity {t['speed_outliers'][0]} → {t['speed_outliers'][1]}, acceleration "
         f"{t['accel_outliers'][0]} → {t['accel_outliers'][1]} joint-frames (the input's thresholds)",
@@ -42,12 +46,13 @@ def summary_lines(d: Dict[str, Any]) -> List[str]:
 
 
 def _table(d: Dict[str, Any]) -> List[List[str]]:
-    head = ["joint", "moved mean (mm)", "moved max (mm) @frame", "bone spread (mm)", "velocity outliers",
+    head = ["joint", "moved mean (mm)", "moved max (mm) @frame", f"motion <{d['settings']['cutoff_hz']:g} Hz (mm)",
+            "bone spread (mm)", "velocity outliers",
             "accel. outliers", f"jitter >{d['settings']['cutoff_hz']:g} Hz (mm)"]
     rows = [head]
     for j in d["per_joint"]:
         rows.append([j["joint"], f"{j['change_mean_mm']:.3g}", f"{j['change_max_mm']:.3g} @{j['change_max_frame']}",
-                     _pair(j["bone_spread_mm"]), f"{j['speed_outliers'][0]} → {j['speed_outliers'][1]}",
+                     f"{j['motion_change_mm']:.3g}", _pair(j["bone_spread_mm"]), f"{j['speed_outliers'][0]} → {j['speed_outliers'][1]}",
                      f"{j['accel_outliers'][0]} → {j['accel_outliers'][1]}", _pair(j["jitter_mm"])])
     return rows
 
