@@ -14,8 +14,8 @@ machine::
     OPENBLAS_NUM_THREADS=1 taskset -c 1 python -m pytest bench/test_bench_profile.py \\
         --benchmark-only -q -s --benchmark-json=profile.json
 
-``-k 5000`` runs only the short clip. The goal of the speed work is >= 20,000 frames/s for
-every method on the long clip.
+``-k 5000`` runs only the short clip; ``test_detector`` times the shared outlier detector
+alone. The goal of the speed work is >= 20,000 frames/s for every method on the long clip.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import pytest
 
 from mocapbench.datasets.registry import load_dataset
 from mocapbench.methods import METHODS, create_method, list_methods
+from mocapbench.methods._robust import detect_outliers
 from mocapbench.noise import corrupt
 from mocapbench.profiling import profile_call
 
@@ -88,3 +89,19 @@ def test_profile(benchmark, name, n_frames, train, samples):
     benchmark.extra_info.update(frames=n_frames, frames_per_s=round(fps),
                                 seconds={k: round(v, 4) for k, v in prof["stages"].items()})
     ROWS[(name, n_frames)] = (fps, prof["stages"], prof["total"])
+
+
+@pytest.mark.parametrize("n_frames", LENGTHS)
+@pytest.mark.parametrize("causal", [False, True], ids=["offline", "causal"])
+def test_detector(benchmark, causal, n_frames, samples):
+    """The shared outlier detector alone (every filter and the Kalman methods run it)."""
+    clip, sample = samples[n_frames]
+    mask = np.asarray(sample.mask, bool)
+    x = np.where(mask[..., None], sample.noisy, 0.0)
+    out = benchmark.pedantic(detect_outliers, args=(x, mask, clip.skeleton, clip.fps), kwargs=dict(causal=causal),
+                             rounds=3, iterations=1, warmup_rounds=1)
+    assert out.shape == mask.shape and not np.any(out & ~mask)
+    fps = n_frames / benchmark.stats.stats.median
+    benchmark.extra_info.update(frames=n_frames, frames_per_s=round(fps))
+    ROWS[(f"detector ({'causal' if causal else 'offline'})", n_frames)] = (fps, {"detector": 1.0, "fill": 0.0, "ik": 0.0,
+                                                                                "core": 0.0}, 1.0)
