@@ -22,7 +22,7 @@ rotation drives a rigid "body" carrying ``j``'s children, whose motion is a twis
 (omega, v)`` (point velocities ``v + omega x x``), with ``T_j = T_parent + (w_j, x_j x w_j)``.
 Eliminating bodies deepest first leaves every subtree's optimal cost a quadratic in its parent's
 twist (a 6x6 articulated inertia and a 6-vector), so each step costs O(J) small 6x6 products
-per frame and O(J) memory, whatever the depth; ``solve_step`` is exactly the dense solve.
+per frame and O(J) memory, whatever the depth; ``solve_step`` is algebraically the dense solve.
 
 All frames are solved together: arrays put frames on the last axis (``(6, 6, S, T)``), so
 every numpy operation runs over long contiguous rows. Frames are independent here; the
