@@ -203,12 +203,18 @@ def create_method(name: str, **params: Any) -> Method:
         return Chain(methods, name=name)
     factory = METHODS.get(name)
     cls = getattr(factory, "func", factory)
-    if inspect.isclass(cls) and issubclass(cls, Method) and cls is not FunctionMethod:
+    valid = None
+    if cls is FunctionMethod and getattr(factory, "args", None):  # a plain function: its own keywords
+        sig = inspect.signature(factory.args[0]).parameters.values()
+        if not any(p.kind is p.VAR_KEYWORD for p in sig):
+            valid = [p.name for p in sig if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)][4:]
+    elif inspect.isclass(cls) and issubclass(cls, Method):
         valid = cls._param_names()
+    if valid is not None:
         for key in params:
             if key not in valid:
                 raise ParameterError(f"bad parameters for method {name!r}: no parameter {key!r}{did_you_mean(key, valid)} "
-                                     f"(valid: {', '.join(valid)}; see 'mocapbench describe {name}')")
+                                     f"(valid: {', '.join(valid) or 'none'}; see 'mocapbench describe {name}')")
     try:
         return factory(**params)
     except TypeError as exc:

@@ -67,6 +67,14 @@ def test_bad_parameter_lists_the_valid_ones():
     assert "TypeError" not in text and "__init__" not in text
 
 
+def test_a_plain_function_method_checks_its_keywords():
+    with pytest.raises(ParameterError, match=r"no parameter 'foo' \(valid: none; see 'mocapbench describe identity'\)"):
+        create_method("identity", foo=1)
+    from mocapbench.methods.base import FunctionMethod
+
+    assert isinstance(create_method("linear-fill"), FunctionMethod)
+
+
 def test_bad_chain_parameter_suggests_across_stages():
     with pytest.raises(ParameterError, match="no stage of 'kalman\\+ik' has a parameter 'cutof_hz'; "
                                              "did you mean cutoff_hz\\?"):
