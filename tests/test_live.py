@@ -103,6 +103,13 @@ def test_offline_methods_are_refused(name):
         live.StreamDenoiser(create_method(name), SK, FPS)
 
 
+def test_cli_refuses_an_offline_method_before_waiting_for_a_stream(capsys):
+    _lsl()
+    assert main(["stream", "--method", "kalman", "--in", "nowhere", "--out", "x", "--timeout", "30"]) == 2
+    err = capsys.readouterr().err
+    assert "offline" in err and "--lookahead" in err and len(err.strip().splitlines()) == 1
+
+
 def test_a_causal_method_takes_no_lookahead():
     with pytest.raises(ParameterError, match="causal"):
         live.StreamDenoiser(create_method("one-euro"), SK, FPS, lookahead=3)
@@ -301,3 +308,29 @@ def test_cli_replay_then_stream_records_a_bvh(tmp_path, capsys):
     finally:
         replay.terminate()
         replay.wait(10)
+
+
+def test_loopback_lookahead_publishes_every_frame_with_its_own_timestamp():
+    lsl = _lsl()
+    clip = toy_clip(4, 120)
+    frames = clip.world()
+    raw, clean = f"raw-{time.monotonic_ns()}", f"clean-{time.monotonic_ns()}"
+    outlet = lsl.StreamOutlet(live.stream_info(raw, SK, FPS))
+    proc = live.LiveProcessor(live.StreamDenoiser(create_method("kalman"), SK, FPS, lookahead=3, history=200))
+    _, thread, _ = _start_stream(proc, raw, clean, SK, FPS, max_frames=120)
+    got = _Collector(clean, 120)
+    got.start()
+    time.sleep(0.3)
+    stamps: list = []
+    live.replay(outlet, frames, FPS, rate=4.0, on_frame=lambda i, t: stamps.append(t))
+    thread.join(20)  # after 120 frames in, the last 3 come out with the flush at the end
+    got.join()
+    assert len(got.samples) == 120
+    np.testing.assert_allclose(got.stamps, stamps, rtol=0, atol=1e-6)
+    # the last 3 frames' poses (root-relative; the root's path sums every frame's own window) are
+    # the whole clip's smoother estimate
+    offline = create_method("kalman").denoise(clip.positions, np.ones((120, SK.n_joints), bool), SK, FPS)[-3:]
+    received = np.array(got.samples).reshape(120, -1, 3)[-3:]
+    relative = received - received[:, SK.root : SK.root + 1]
+    body = np.arange(SK.n_joints) != SK.root
+    np.testing.assert_allclose(relative[:, body], offline[:, body], rtol=0, atol=1e-5)

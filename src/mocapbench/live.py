@@ -118,7 +118,7 @@ class _LookaheadStepper:
 
 
 def _stepper(method, skeleton, fps: float, lookahead: int, history: int):
-    label = getattr(method, "name", "") or type(method).__name__
+    label = getattr(method, "name", "") or getattr(getattr(method, "func", None), "__name__", "") or type(method).__name__
     if method.causal:
         if lookahead:
             raise ParameterError(f"{label} is causal: it streams with no look-ahead (drop --lookahead)")
@@ -458,7 +458,8 @@ def run_stream(processor: LiveProcessor, inlet, outlet, *, stop: Optional[thread
     (:meth:`LiveProcessor.reset`). A timestamp gap of more than 1.5 frame periods counts the
     frames missing in it as dropped. Latency is the LSL clock at publication minus the
     source timestamp (corrected for the source's clock offset). With ``exit_after``, a
-    source silent that many seconds ends the run instead.
+    source silent that many seconds ends the run instead. Samples still queued in the inlet
+    when ``stop`` is set are left unprocessed; a look-ahead's held frames are flushed.
     """
     lsl = pylsl()
     name = inlet.info().name()

@@ -34,8 +34,15 @@ def run(args) -> int:
     from mocapbench import denoise as dn
     from mocapbench import live
 
+    from mocapbench.methods import is_causal
+
     apply_data_option(args)
     lsl = live.pylsl()
+    if not args.lookahead and not is_causal(args.method):
+        raise MocapbenchError(f"{args.method} is offline (it reads later frames): it cannot stream as it is; give "
+                              f"--lookahead N to run it N frames behind the capture")
+    if args.lookahead < 0:
+        raise MocapbenchError(f"--lookahead must be a non-negative number of frames, got {args.lookahead}")
     if args.record and Path(args.record).exists() and not args.force:
         raise MocapbenchError(f"{args.record} already exists; pass --force to replace it")
     if args.record and Path(args.record).suffix.lower() != ".bvh":
