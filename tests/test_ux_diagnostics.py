@@ -164,3 +164,17 @@ def test_report_format_for_several_inputs(capture, tmp_path, capsys):
     assert (outdir / "take.report.md").exists() and (outdir / "take2.report.md").exists()
     assert main(["denoise", str(capture), "-m", "identity", "-o", str(tmp_path / "x.bvh"), "--report", "r.pdf"]) == 2
     assert "--report r.pdf must end in .html or .md" in capsys.readouterr().err
+
+
+def test_quiet_still_warns_on_stderr(tmp_path, capsys):
+    # A clean capture that a heavy-handed smoother reshapes: one warning line, nothing on stdout.
+    src = tmp_path / "walk.bvh"
+    src.write_text(cmu_style_bvh(n_frames=120, fps=120, seed=4))
+    out = tmp_path / "walk.clean.bvh"
+    assert main(["denoise", str(src), "-m", "savgol", "-p", "window=101", "--units", "cm", "-o", str(out),
+                 "-q"]) == 0
+    got = capsys.readouterr()
+    assert got.out == ""
+    lines = got.err.strip().splitlines()
+    assert lines and all(line.startswith(f"mocapbench denoise: {src}: warning: ") for line in lines)
+    assert any("changed the motion of clean-looking stretches" in line for line in lines)

@@ -225,12 +225,14 @@ def register(sub) -> None:
                    help="write a report on what the method changed (per joint, before and after; the HTML "
                         "has per-joint plots); with several inputs: html or md, next to each output")
     p.add_argument("--clean-tol", type=float, default=CLEAN_TOL_MM, metavar="MM",
-                   help="warn when clean-looking stretches moved more than this on average (default: %(default)s mm)")
+                   help="warn when the motion of clean-looking stretches (below --jitter-cutoff) changed more "
+                        "than this on average (default: %(default)s mm)")
     p.add_argument("--root-tol", type=float, default=ROOT_TOL_MM, metavar="MM",
                    help="warn when the root moved more than this (default: %(default)s mm)")
     p.add_argument("--jitter-cutoff", type=float, default=CUTOFF_HZ, metavar="HZ",
                    help="motion above this frequency counts as jitter in the summary (default: %(default)s Hz)")
     p.add_argument("--force", action="store_true", help="replace existing outputs (never the input)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="print nothing on success but the diagnostics' warnings (on stderr)")
     p.set_defaults(func=run)
