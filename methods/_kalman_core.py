@@ -567,10 +567,11 @@ def linear_scan(A: np.ndarray, b: np.ndarray, x0: np.ndarray, chunk: Optional[in
     """(T, J, 3, n) states of the linear recursion ``x_t = A_t x_{t-1} + b_t`` from ``x0``
     (J, 3, n); ``A`` (T, J, n*n) row-major, one matrix per joint and frame, ``b`` (T, J, 3, n).
 
-    Exact, not iterative: time is cut into chunks stepped all at once from a zero state, with
-    the product of each chunk's matrices so far; the chunks' true starts then follow one
-    after another (one step per chunk), and every state is its chunk's zero-start state plus
-    that product times the chunk's true start. Rounding aside this is the sequential loop.
+    Exact, not iterative: time is cut into chunks of ``chunk`` frames (about sqrt(T) by
+    default), stepped all at once twice. First from a zero state, keeping only each chunk's
+    end and the product of its matrices, from which the chunks' true starts follow one after
+    another (one step per chunk); then from those starts, which is the sequential recursion
+    itself. Causal: a state reads frames up to its own only.
     """
     T = b.shape[0]
     n = b.shape[-1]
@@ -579,27 +580,28 @@ def linear_scan(A: np.ndarray, b: np.ndarray, x0: np.ndarray, chunk: Optional[in
     L = max(16, int(np.ceil(np.sqrt(T)))) if chunk is None else max(1, int(chunk))
     L = min(L, T)
     C = -(-T // L)
-    pad = C * L - T
-    eye = np.eye(n).ravel()
-    if pad:  # identity steps after the end: they change nothing that is kept
-        A = np.concatenate([A, np.broadcast_to(eye, (pad,) + A.shape[1:])])
-        b = np.concatenate([b, np.zeros((pad,) + b.shape[1:])])
-    # step-major: row i holds step i of every chunk, so each step reads contiguous memory
-    Ac = np.ascontiguousarray(A.reshape((C, L) + A.shape[1:]).swapaxes(0, 1))
-    bc = np.ascontiguousarray(b.reshape((C, L) + b.shape[1:]).swapaxes(0, 1))
-    p = np.empty(bc.shape)  # zero-start states (L, C, J, 3, n)
-    M = np.empty(Ac.shape)  # products A_t .. A_first of each chunk (L, C, J, n*n)
-    p[0] = bc[0]
-    M[0] = Ac[0]
-    for i in range(1, L):  # all chunks at once
-        np.add(_apply_flat(Ac[i], p[i - 1], n), bc[i], out=p[i])
-        M[i] = _matmul_flat(Ac[i], M[i - 1], n)
-    starts = np.empty((C,) + b.shape[1:])  # the true state before each chunk
-    starts[0] = x0
+    last = T - (C - 1) * L  # steps of the last chunk
+
+    def rows(i):  # chunks that have a step i, and their frames (strided views, no copies)
+        m = C if i < last else C - 1
+        return m, A[i::L][:m], b[i::L][:m]
+
+    p = np.array(b[0::L][:C])  # zero-start state of each chunk (C, J, 3, n)
+    prod = np.array(A[0::L][:C])  # product of its matrices so far (C, J, n*n)
+    for i in range(1, L):
+        m, Ai, bi = rows(i)
+        p[:m] = _apply_flat(Ai, p[:m], n) + bi
+        prod[:m] = _matmul_flat(Ai, prod[:m], n)
+    state = np.empty((C,) + b.shape[1:])  # the true state before each chunk
+    state[0] = x0
     for c in range(1, C):
-        starts[c] = p[-1, c - 1] + _apply_flat(M[-1, c - 1], starts[c - 1], n)
-    x = p + _apply_flat(M, starts[None], n)
-    return x.swapaxes(0, 1).reshape((C * L,) + b.shape[1:])[:T]
+        state[c] = p[c - 1] + _apply_flat(prod[c - 1], state[c - 1], n)
+    x = np.empty(b.shape)
+    for i in range(L):
+        m, Ai, bi = rows(i)
+        state[:m] = _apply_flat(Ai, state[:m], n) + bi
+        x[i::L][:m] = state[:m]
+    return x
 
 
 class FilterStepper:
