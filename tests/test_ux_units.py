@@ -135,3 +135,25 @@ def test_convert_units_writes_metres(tmp_path, capsys):
     np.testing.assert_allclose(metres, raw * 0.01)
     assert main(["convert", str(src), str(tmp_path / "x.npy"), "--units", "m"]) == 2
     assert "pass --units cm" in capsys.readouterr().err
+
+
+def test_corrupt_and_view_take_units(tmp_path, capsys):
+    folder = _folder(tmp_path)
+    bench = tmp_path / "bench"
+    assert main(["corrupt", "--dataset", str(folder), "--units", "mm", "--noise", "jitter", "--out", str(bench)]) == 2
+    assert "pass --units cm" in capsys.readouterr().err and not bench.exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        assert main(["corrupt", "--dataset", str(folder), "--units", "cm", "--noise", "jitter",
+                     "--out", str(bench)]) == 0
+    assert capsys.readouterr().err == "" and (bench / "benchmark.json").exists()
+    page = tmp_path / "v.html"
+    assert main(["view", str(folder / "t0.bvh"), "--units", "0.01", "-o", str(page), "-q"]) == 0
+    assert page.exists()
+
+
+def test_train_refuses_a_wrong_unit_before_training(tmp_path, capsys):
+    folder = _folder(tmp_path)
+    assert main(["train", "gru-1x512", "--dataset", str(folder), "--units", "m", "--iterations", "1",
+                 "--out", str(tmp_path / "m.pt"), "-q"]) == 2
+    assert "with --units m the body is" in capsys.readouterr().err and not (tmp_path / "m.pt").exists()

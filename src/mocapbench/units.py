@@ -4,7 +4,9 @@ is compared with what people measure, so ``--units mm`` on a centimetre file is 
 
 from __future__ import annotations
 
-from typing import Optional, Union
+import os
+import warnings
+from typing import Any, Dict, Optional, Union
 
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.bvh_dataset import _body_size, detect_scale, reference_joint, units_to_scale
@@ -52,4 +54,29 @@ def check_units(bvh_skeleton: bvhfile.BVHSkeleton, offsets, units: Union[None, s
     return text
 
 
-__all__ = ["PLAUSIBLE", "body_size_m", "check_units", "parse_units"]
+def dataset_options(units, *datasets: Optional[str]) -> Optional[Dict[str, Any]]:
+    """The data-set options for a command's ``--units`` (None when not given). Every data set
+    given must then be a folder of BVH files (a registered one knows its units); the unit is
+    checked on each with :func:`check_units` (a wrong unit name is refused, a doubtful number
+    warned about)."""
+    from mocapbench.datasets.registry import DATASETS
+    from mocapbench.evaluation import get_dataset
+
+    if units is None:
+        return None
+    units = parse_units(units)
+    given = [d for d in datasets if d]
+    named = [d for d in given if d in DATASETS or not os.path.isdir(d)]
+    if named:
+        raise MocapbenchError(f"--units applies to a folder of BVH files; {named[0]!r} is not one "
+                              "(a registered data set knows its own units)")
+    options = {"units": units}
+    for folder in given:
+        ds = get_dataset(folder, options)
+        note = check_units(ds.bvh_skeleton, ds.canonical_offsets, units, where=folder)
+        if note:
+            warnings.warn(note)
+    return options
+
+
+__all__ = ["PLAUSIBLE", "body_size_m", "check_units", "dataset_options", "parse_units"]

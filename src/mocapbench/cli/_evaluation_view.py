@@ -4,43 +4,14 @@ interval over clips (:func:`mocapbench.tables.bootstrap_ci`)."""
 
 from __future__ import annotations
 
-import os
 import sys
-import warnings
 from typing import Any, Dict, Iterable, Optional
 
 import numpy as np
 
-from mocapbench.errors import MocapbenchError
 from mocapbench.tables import LEVEL, bootstrap_ci
-from mocapbench.units import check_units, parse_units
 
 _BETTER = {"lower": "lower", "higher": "higher", "one": "→ 1", "zero": "→ 0"}
-
-
-def check_dataset_units(units, *datasets: Optional[str]) -> Optional[Dict[str, Any]]:
-    """The data-set options for ``--units`` (None when not given). Every data set given must
-    then be a folder of BVH files (a registered one knows its units); the unit is checked
-    against a person's size on each (:func:`mocapbench.units.check_units`: a wrong unit name
-    is refused, a doubtful number warned about)."""
-    from mocapbench.datasets.registry import DATASETS
-    from mocapbench.evaluation import get_dataset
-
-    if units is None:
-        return None
-    units = parse_units(units)
-    given = [d for d in datasets if d]
-    named = [d for d in given if d in DATASETS or not os.path.isdir(d)]
-    if named:
-        raise MocapbenchError(f"--units applies to a folder of BVH files; {named[0]!r} is not one "
-                              "(a registered data set knows its own units)")
-    options = {"units": units}
-    for folder in given:
-        ds = get_dataset(folder, options)
-        note = check_units(ds.bvh_skeleton, ds.canonical_offsets, units, where=folder)
-        if note:
-            warnings.warn(note)
-    return options
 
 
 class _Counted:

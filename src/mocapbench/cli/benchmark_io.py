@@ -13,6 +13,7 @@ import numpy as np
 from mocapbench import io as outio
 from mocapbench.arrays import load_npy, read_npz_arrays
 from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.units import dataset_options
 
 from ._common import add_data_option, apply_data_option, count, print_json, seed_type
 
@@ -30,7 +31,7 @@ def run_corrupt(args) -> int:
 
     apply_data_option(args)
     out = Path(args.out)
-    ds = get_dataset(args.dataset)
+    ds = get_dataset(args.dataset, dataset_options(args.units, args.dataset))
     clips = ds.clips(args.split, limit=args.limit)
     meta_path = out / "benchmark.json"
     if not args.force:  # every output checked before any work
@@ -146,6 +147,8 @@ def register(sub) -> None:
                        description="Corrupt a split with a noise model and write one .npz per clip "
                                    f"({', '.join(NPZ_FIELDS)}), in the benchmark representation.")
     p.add_argument("--dataset", required=True, help="registered data set name or a folder of BVH files")
+    p.add_argument("--units", "--scale", default=None, metavar="U",
+                   help="units of a folder's files: m, cm, mm, in or metres per file unit (default: detected)")
     p.add_argument("--noise", default="paper", help="noise model (see `mocapbench list noise`)")
     p.add_argument("--seed", type=seed_type(), default=0)
     p.add_argument("--split", default="test", choices=["train", "validation", "test"])

@@ -4,10 +4,11 @@ metric with its unit and a 95 % interval over clips (``--json``: the JSON of ``s
 from __future__ import annotations
 
 from mocapbench.errors import MocapbenchError
+from mocapbench.units import dataset_options
 
 from ._common import (MAX_SEEDS, WHY_SEEDS, add_data_option, add_param_option, apply_data_option, count, parse_params,
                       print_json)
-from ._evaluation_view import check_dataset_units, format_table, run_evaluation
+from ._evaluation_view import format_table, run_evaluation
 
 
 def run(args) -> int:
@@ -22,7 +23,7 @@ def run(args) -> int:
         method, params = resolve_checkpoint(args.checkpoint, method, params)
     elif not method:
         raise MocapbenchError("evaluate needs --method NAME, or --checkpoint CKPT (which names its own)")
-    options = check_dataset_units(args.units, args.dataset, args.train_dataset)
+    options = dataset_options(args.units, args.dataset, args.train_dataset)
     result = run_evaluation(
         method, args.dataset, noise=args.noise, seeds=range(args.seeds),
         params=params, train_dataset=args.train_dataset,

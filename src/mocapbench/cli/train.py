@@ -17,6 +17,7 @@ from typing import Any, Dict, List
 
 from mocapbench import io as outio
 from mocapbench.errors import MocapbenchError
+from mocapbench.units import dataset_options
 
 from ._common import MAX_ITERATIONS, WHY_ITERATIONS, add_data_option, add_param_option, count, parse_params, seed_type
 
@@ -56,7 +57,7 @@ def _data(args):
 
     apply_data_option(args)
     try:
-        ds = load_dataset(args.dataset)
+        ds = load_dataset(args.dataset, **(dataset_options(args.units, args.dataset) or {}))
     except KeyError as exc:
         raise MocapbenchError(str(exc)) from None
     train, validation = ds.clips("train"), ds.clips("validation")
@@ -139,6 +140,8 @@ def run_sweep(args) -> int:
 def _common_options(p) -> None:
     add_param_option(p)
     p.add_argument("--dataset", required=True, help="registered data set or a folder of BVH files")
+    p.add_argument("--units", "--scale", default=None, metavar="U",
+                   help="units of a folder's files: m, cm, mm, in or metres per file unit (default: detected)")
     p.add_argument("--iterations", type=count(1, MAX_ITERATIONS, WHY_ITERATIONS), default=None,
                    help="training iterations (default: the method's)")
     p.add_argument("--device", default=None, help="auto (CUDA where present), cpu, cuda, cuda:N")

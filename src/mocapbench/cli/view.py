@@ -9,12 +9,14 @@ documented in mocapbench/viewer.py). Positions are scaled to metres (``--units``
 
 from __future__ import annotations
 
+from mocapbench.units import parse_units
+
 
 def run(args) -> int:
     from mocapbench.viewer import write_viewer
 
     out, clips = write_viewer(args.inputs, args.output, overlay=args.overlay, missing=args.missing,
-                              labels=args.labels, units=args.units, force=args.force, title=args.title)
+                              labels=args.labels, units=parse_units(args.units), force=args.force, title=args.title)
     if not args.quiet:
         for c in clips:
             extra = f", {int(c.missing.sum())} missing joint-frames from {c.missing_from}" if c.missing is not None else ""
@@ -33,7 +35,7 @@ def register(sub) -> None:
                    help="per clip, in clip order, a (T, J) boolean .npy of its body joints treated as missing "
                         "('-' for a clip without one)")
     p.add_argument("--labels", nargs="+", metavar="NAME", help="clip names to show (default: file names)")
-    p.add_argument("--units", default=None,
+    p.add_argument("--units", "--scale", default=None,
                    help="the files' units: m, cm, mm, in or metres per file unit (default: guessed per file)")
     p.add_argument("--title", default=None, help="the page's title")
     p.add_argument("--force", action="store_true", help="replace the output if it exists")
