@@ -82,6 +82,19 @@ class TrainState:
     hidden: Optional[torch.Tensor] = None  # the hidden state those lanes carry
 
 
+@contextmanager
+def torch_threads(n: Optional[int]):
+    """torch's intra-op threads set to ``n`` (None: left as they are) for the block. On a
+    shared CPU fewer threads than cores train faster: bench/test_bench_train.py measures it."""
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def resolve_device(spec: str = "auto") -> torch.device:
     if spec in (None, "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")

@@ -48,6 +48,9 @@ clips other than the 1,901-frame one, then all 17 clips' frames together:
 - the bidirectional gated variant on 120-frame windows: 0.019 / 0.015 / 0.013 / 0.012,
   0.041 in all.
 
+``threads`` sets torch's intra-op threads while training (None leaves torch's setting); the
+number used is recorded in the checkpoint and its budget note.
+
 ``checkpoint=PATH`` loads a trained model instead of training; the checkpoint records the
 skeleton it was trained on and refuses any other. Inference runs on a whole clip
 (:meth:`denoise`) or frame by frame with the hidden state carried (:meth:`stream`); the two
@@ -80,7 +83,7 @@ ARCHITECTURE = ("layers", "hidden", "bidirectional", "gated", "mask_input")
 # checkpoints trained before they existed keep their hashes (and can be resumed).
 LATER = {"stateful": False, "h0_std": 0.0, "vel_weight": 0.0}
 # Parameters that change neither the trained weights nor their meaning.
-RUNTIME = ("val_every", "checkpoint_every", "device", "checkpoint", "progress")
+RUNTIME = ("val_every", "checkpoint_every", "device", "checkpoint", "progress", "threads")
 
 
 def _torch():
@@ -113,7 +116,7 @@ class GRUMethod(Method):
                  vel_weight: float = 0.0, clip_grad: Optional[float] = 1.0, bce_weight: float = 0.1,
                  corrupt_tol: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
                  val_every: int = 1_000, checkpoint_every: int = 1_000, device: str = "auto",
-                 checkpoint: Optional[str] = None, progress: bool = True):
+                 checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None):
         self.layers, self.hidden = layers, hidden
         self.bidirectional, self.gated, self.mask_input = bidirectional, gated, mask_input
         self.iterations, self.batch, self.lr = iterations, batch, lr
@@ -123,6 +126,7 @@ class GRUMethod(Method):
         self.std_floor, self.seed = std_floor, seed
         self.val_every, self.checkpoint_every = val_every, checkpoint_every
         self.device, self.checkpoint, self.progress = device, checkpoint, progress
+        self.threads = threads
 
     @property
     def causal(self) -> bool:  # type: ignore[override]
@@ -148,6 +152,8 @@ class GRUMethod(Method):
             bad.append("lr/lr_decay/std_floor")
         if self.clip_grad is not None and not self.clip_grad > 0:
             bad.append("clip_grad")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
+            bad.append("threads")
         for name in ("h0_std", "vel_weight"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
@@ -231,8 +237,9 @@ class GRUMethod(Method):
             state = self._restore(out, ident, net, optimizer, rng, sampler)
         params = self.get_params()
         cfg = tr.TrainConfig(**{k: params[k] for k in tr.TrainConfig.__dataclass_fields__ if k in params})
+        threads = int(self.threads or torch.get_num_threads())
         base = {"skeleton": _skeleton_record(skeleton), "fps": fps, "device": str(device),
-                "device_name": tr.device_name(device),
+                "device_name": tr.device_name(device), "threads": threads,
                 "normalisation": {"source": "training clips", "frames": int(sum(c.n_frames for c in train)),
                                   "std_floor": self.std_floor}, **ident}
 
@@ -241,10 +248,11 @@ class GRUMethod(Method):
             ck.save_checkpoint(out, self._meta(base, st), net.state_dict(), optimizer.state_dict(), carried)
 
         val_set = tr.validation_set(validation, noise_model, ident["seed"], device, cfg.corrupt_tol)
-        state = tr.train_loop(net, optimizer, cfg, sampler, noise_model,
-                              skeleton, fps, rng, state, val_set, device,
-                              save=save if out is not None else None, progress=bool(self.progress),
-                              desc=f"{self.family} {self.describe(vars(self))}", on_step=on_step)
+        with tr.torch_threads(threads):
+            state = tr.train_loop(net, optimizer, cfg, sampler, noise_model,
+                                  skeleton, fps, rng, state, val_set, device,
+                                  save=save if out is not None else None, progress=bool(self.progress),
+                                  desc=f"{self.family} {self.describe(vars(self))}", on_step=on_step)
         self.net_ = net.eval()
         self.meta_ = self._meta(base, state)
         return self
@@ -340,6 +348,7 @@ class GRUMethod(Method):
             "lr_step": params.get("lr_step"),
             "device": meta.get("device"),
             "device_name": meta.get("device_name"),
+            "threads": meta.get("threads"),
             "wall_time_s": t.get("wall_time_s"),
             "dataset": data.get("dataset"),
             "split": {"train": len(data.get("train", [])), "validation": len(data.get("validation", []))},
@@ -516,7 +525,9 @@ def _budget_note(info: Dict[str, Any]) -> str:
     device = (info.get("device") or "unknown device").split(":")[0]
     if device == "cuda":
         device = f"GPU ({info['device_name']})" if info.get("device_name") else "GPU"
-    parts.append("CPU" if device == "cpu" else device)
+    threads = info.get("threads")
+    parts.append(("CPU" if device == "cpu" else device)
+                 + (f" ({threads} thread{'s' if threads > 1 else ''})" if threads and device == "cpu" else ""))
     parts.append(_duration(info.get("wall_time_s")))
     if info.get("window") not in (None, 30) or info.get("stateful"):
         parts.append(f"{info['window']}-frame windows" + (", state carried along clips" if info.get("stateful") else ""))

@@ -21,8 +21,11 @@ severity the blind protocol trains on (``mixed`` where that model is not registe
 Defaults follow the paper's network (hidden 512, residual blocks of 256, 3 blocks, Adam at
 lr 0.001) without its dropout (0.5): dropout draws from torch's global generator, which the
 checkpoints do not record, so with ``dropout > 0`` neither two runs of one seed nor an
-interrupted and resumed run end with the same weights; at 0 both do. Every one is an
-``__init__`` parameter. Timings and trained budgets live in bench/ (``test_bench_train.py``
+interrupted and resumed run end with the same weights; at 0 both do. Validation runs every
+2,000 iterations: serving a whole clip costs one window per frame, and validating every 500
+took a measured share of the training time (bench/test_bench_train.py). ``threads`` sets
+torch's threads while training (recorded in the checkpoint; on a shared CPU one thread beat
+two, same file). Every one is an ``__init__`` parameter. Timings and trained budgets live in bench/ (``test_bench_train.py``
 and the checkpoints' records), not here.
 
 Torch is imported lazily (the ``learned`` extra), as for the GRUs.
@@ -73,9 +76,9 @@ class SmoothNetMethod(GRUMethod):
                  res_hidden: int = 256, blocks: int = 3, dropout: float = 0.0, mask_input: bool = True,
                  iterations: int = 20_000, batch: int = 64, lr: float = 0.001, lr_decay: float = 0.5,
                  lr_step: int = 5_000, clip_grad: Optional[float] = 1.0, vel_weight: float = 0.0,
-                 std_floor: float = 0.005, seed: Optional[int] = None, val_every: int = 500,
+                 std_floor: float = 0.005, seed: Optional[int] = None, val_every: int = 2_000,
                  checkpoint_every: int = 500, device: str = "auto", checkpoint: Optional[str] = None,
-                 progress: bool = True):
+                 progress: bool = True, threads: Optional[int] = None):
         self.window, self.centred, self.hidden = window, centred, hidden
         self.res_hidden, self.blocks, self.dropout, self.mask_input = res_hidden, blocks, dropout, mask_input
         self.iterations, self.batch, self.lr = iterations, batch, lr
@@ -83,6 +86,7 @@ class SmoothNetMethod(GRUMethod):
         self.std_floor, self.seed = std_floor, seed
         self.val_every, self.checkpoint_every = val_every, checkpoint_every
         self.device, self.checkpoint, self.progress = device, checkpoint, progress
+        self.threads = threads
 
     @property
     def causal(self) -> bool:  # type: ignore[override]
@@ -118,6 +122,8 @@ class SmoothNetMethod(GRUMethod):
             bad.append("lr/lr_decay/std_floor")
         if self.clip_grad is not None and not self.clip_grad > 0:
             bad.append("clip_grad")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
+            bad.append("threads")
         if isinstance(self.vel_weight, bool) or not isinstance(self.vel_weight, (int, float)) or not self.vel_weight >= 0:
             bad.append("vel_weight")
         if bad:

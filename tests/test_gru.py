@@ -358,7 +358,7 @@ def test_training_info_and_its_note(tmp_path):
     assert (info["iterations_done"], info["paper_iterations"], info["batch"], info["window"]) == (20, 60_000, 8, 16)
     assert (info["device"], info["dataset"], info["split"], info["noise"]) == ("cpu", "toy", {"train": 3, "validation": 1}, "paper")
     assert info["wall_time_s"] == m.meta_["training"]["wall_time_s"] > 0
-    assert info["note"] == (f"20 of the paper's 60,000 iterations (lr schedule compressed to match), CPU, "
+    assert info["note"] == (f"20 of the paper's 60,000 iterations (lr schedule compressed to match), CPU (1 thread), "
                             f"{info['wall_time_s']:.1f} s, 16-frame windows, trained on paper noise")
     loaded = from_checkpoint(out).training_info()
     assert loaded == {**info, "checkpoint": str(out)}

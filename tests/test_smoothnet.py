@@ -182,7 +182,7 @@ def test_checkpoint_round_trip_names_its_method_and_keeps_its_architecture(tmp_p
         create_method("gru-1x512", checkpoint=str(out)).fit([])
     info = loaded.training_info()
     assert info["iterations_done"] == TINY["iterations"] and info["paper_iterations"] is None
-    assert info["note"].startswith("12 iterations (lr decay every 6), CPU, ")
+    assert info["note"].startswith("12 iterations (lr decay every 6), CPU (1 thread), ") and info["threads"] == 1
     assert info["note"].endswith("8-frame windows, trained on paper noise")
 
 
@@ -244,7 +244,7 @@ def test_cli_trains_and_evaluates_a_checkpoint_without_naming_the_method(tmp_pat
             "--iterations", "3", "--noise", "paper", "--out", str(out)]
     assert main(argv) == 0
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["iterations"] == 3
-    evaluate = ["evaluate", "--checkpoint", str(out), "--dataset", "test-smoothnet-toy", "--limit", "1", "-v"]
+    evaluate = ["evaluate", "--checkpoint", str(out), "--dataset", "test-smoothnet-toy", "--limit", "1", "--json"]
     assert main(evaluate) == 0
     bare = json.loads(capsys.readouterr().out)
     assert main(evaluate + ["--method", "smoothnet-causal-64"]) == 0  # its window is the checkpoint's
