@@ -228,7 +228,8 @@ def format_text(info: Dict[str, Any], full: bool = False) -> str:
     head += ")"
     lines = [head, "", info["summary"] or "(no description)", ""]
     if info["kind"] == "metric":
-        arrow = {"lower": "lower is better", "higher": "higher is better", "one": "closest to 1 is best"}
+        arrow = {"lower": "lower is better", "higher": "higher is better", "one": "closest to 1 is best",
+                 "zero": "closest to 0 is best"}
         lines.append(f"unit: {info['unit'] or '-'}; {arrow.get(info['better'], info['better'])}")
         if info["needs"]:
             lines.append(f"needs from the skeleton: {', '.join(info['needs'])}")
