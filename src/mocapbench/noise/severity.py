@@ -117,10 +117,12 @@ class Clean(NoiseModel):
 
 @register_noise("train-mix")
 class TrainingMix(NoiseModel):
-    """The blind protocol's training noise: each clip (each window in :meth:`batch`) draws a
-    scenario uniformly from ``scenarios`` and, for a scenario with levels, a level uniformly
-    from ``levels``; ``paper`` (when listed) is drawn as one more scenario at the thesis's
-    settings. A method tuned or trained on it never learns which scenario it is scored on.
+    """The blind protocol's training noise: every scenario and severity, drawn per clip.
+
+    Each clip (each window in :meth:`batch`) draws a scenario uniformly from ``scenarios`` and,
+    for a scenario with levels, a level uniformly from ``levels``; ``paper`` (when listed) is
+    drawn as one more scenario at the thesis's settings. A method tuned or trained on it never
+    learns which scenario it is scored on.
     """
 
     def __init__(self, scenarios: Sequence[str] = SCENARIOS + ("paper",), levels: Sequence[int] = LEVELS):
