@@ -253,3 +253,22 @@ def test_cli_trains_and_evaluates_a_checkpoint_without_naming_the_method(tmp_pat
     assert main(evaluate + ["--method", "smoothnet-causal-8", "-p", "hidden=512"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "hidden=512 (the checkpoint has 16)" in err
+
+
+def test_leaderboard_keys_a_checkpoint_by_its_content_not_its_path(tmp_path):
+    import shutil
+
+    from mocapbench.leaderboard import Config, plan
+
+    first = tmp_path / "a.pt"
+    tiny(iterations=2).train_model(TRAIN, VAL, noise="paper", out=first)
+    moved = shutil.copy(first, tmp_path / "b.pt")
+    retrained = tmp_path / "c.pt"
+    tiny(iterations=3).train_model(TRAIN, VAL, noise="paper", out=retrained)
+
+    def fit_keys(path):
+        cfg = Config(datasets=["test-smoothnet-toy"], methods=["smoothnet-causal-8"], seeds=1,
+                     params={"smoothnet-causal-8": {"checkpoint": str(path)}})
+        return {f["key"] for f in plan(cfg, str(tmp_path / "cache"))[0] if f["method"] == "smoothnet-causal-8"}
+
+    assert fit_keys(first) == fit_keys(moved) and fit_keys(first).isdisjoint(fit_keys(retrained))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import importlib
 import sys
 
+from mocapbench._optional import EXTRAS, available, install_hint
+
 KINDS = {
     "methods": ("mocapbench.methods", "METHODS"),
     "noise": ("mocapbench.noise", "NOISE"),
@@ -16,6 +18,16 @@ KINDS = {
 def registry_for(kind: str):
     module, attr = KINDS[kind]
     return getattr(importlib.import_module(module), attr)
+
+
+def _missing_extra(reg, name: str):
+    """The extra a method's class needs (its ``extra`` attribute) when that extra's module is
+    not installed, else None."""
+    factory = reg.get(name)
+    extra = getattr(getattr(factory, "func", factory), "extra", None)
+    if extra and not all(available(m) for m, e in EXTRAS.items() if e == extra):
+        return extra
+    return None
 
 
 def _tag(meta) -> str:
@@ -34,6 +46,10 @@ def run(args) -> int:
     tags = {n: _tag(reg.meta(n)) for n in names} if args.verbose else {}
     tag_width = max((len(t) for t in tags.values()), default=0)
     for name in names:
+        missing = _missing_extra(reg, name) if args.kind == "methods" else None
+        if missing:  # listed all the same: the note says what makes it run
+            print(f"{name:<{width}}  (needs the '{missing}' extra: {install_hint(missing)})")
+            continue
         if not args.verbose:
             print(name)
             continue
