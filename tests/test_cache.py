@@ -107,7 +107,7 @@ def test_an_npz_with_a_pickled_object_and_a_valid_hash_never_runs(run_once, tmp_
     path = _fit_path(root, fits)
     path.write_bytes(_envelope(buf.getvalue()))
     # every cell is cached, so only a reader of the fit (the plots) would load it
-    with pytest.warns(CacheWarning, match="Object arrays cannot be loaded"):
+    with pytest.warns(CacheWarning, match="holds Python objects, which are never loaded"):
         with pytest.raises(CacheError, match="damaged cached fit"):
             Cache(root).get_object("fits", path.stem)
     assert not marker.exists() and not path.exists()
@@ -140,6 +140,22 @@ def test_the_fit_reader_turns_only_its_own_names_into_code(record):
     buf = io.BytesIO()
     np.savez(buf, __fit__=np.frombuffer(json.dumps(description).encode(), dtype=np.uint8))
     with pytest.raises(fitstate.FitStateError, match="refusing|not a torch module"):
+        fitstate.loads(buf.getvalue(), source="planted.fit")
+
+
+def test_an_array_header_claiming_more_than_its_bytes_is_refused_before_allocating():
+    import zipfile
+
+    description = {"format": "mocapbench-fit", "version": 1,
+                   "model": {"$method": "butterworth", "params": {}, "state": {"x_": {"$array": "a0"}}}}
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        with zf.open("__fit__.npy", "w") as fh:
+            np.lib.format.write_array(fh, np.frombuffer(json.dumps(description).encode(), dtype=np.uint8))
+        with zf.open("a0.npy", "w") as fh:  # 40 TB claimed, 8 bytes held
+            np.lib.format.write_array_header_2_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (5 * 10**12,)})
+            fh.write(np.zeros(1).tobytes())
+    with pytest.raises(fitstate.FitStateError, match=r"a0\.npy claims \(5000000000000,\) float64, more than"):
         fitstate.loads(buf.getvalue(), source="planted.fit")
 
 
@@ -305,3 +321,23 @@ def test_every_method_denoises_the_same_after_the_cache(name, data, tmp_path):
     # stored again, the archive is the same bytes: nothing is lost or added on the way
     cache.put_object("fits", "k2", back)
     assert (tmp_path / "fits" / "k2.fit").read_bytes() == (tmp_path / "fits" / "k.fit").read_bytes()
+
+
+def test_a_fit_needing_torch_is_kept_where_torch_is_missing(tmp_path, monkeypatch):
+    torch = pytest.importorskip("torch")
+    from mocapbench._optional import MissingDependencyError
+
+    model = create_method("identity")
+    model.weights_ = torch.ones(2)
+    cache = Cache(tmp_path)
+    cache.put_object("fits", "k", model)
+
+    def no_torch(module, **kw):
+        raise MissingDependencyError(f"{module} is not installed")
+
+    monkeypatch.setattr(fitstate, "require", no_torch)
+    with pytest.raises(MissingDependencyError, match="torch is not installed"):
+        cache.get_object("fits", "k")
+    assert (tmp_path / "fits" / "k.fit").exists()  # a sound entry, not damaged: kept
+    monkeypatch.undo()
+    assert torch.equal(cache.get_object("fits", "k").weights_, torch.ones(2))

@@ -169,7 +169,7 @@ class Cache:
     def _verify_json(kind: str, text: bytes) -> Any:
         try:
             entry = json.loads(text)
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError, RecursionError):
             raise _Damaged("not JSON: truncated or edited") from None
         if not isinstance(entry, dict) or set(entry) != {"sha256", "value"}:
             raise _Damaged("no content hash: written by an older mocapbench, or by hand")
@@ -206,7 +206,7 @@ class Cache:
             self._discard(path, str(exc), payload)
             raise CacheError(f"{path}: damaged cached fit, removed; run again to fit it") from None
 
-    def _read_object(self, kind: str, key: str) -> Optional[bytes]:
+    def _read_object(self, kind: str, key: str) -> Optional[memoryview]:
         path = self._path(kind, key, "fit")
         try:
             with open(path, "rb") as fh:
@@ -223,9 +223,10 @@ class Cache:
             return None
 
     @staticmethod
-    def _verify_object(data: bytes) -> bytes:
-        header, sep, payload = data.partition(b"\n")
-        if not sep or len(header) > _HEADER_MAX:
+    def _verify_object(data: bytes) -> memoryview:
+        end = data.find(b"\n", 0, _HEADER_MAX + 1)
+        header, payload = data[:max(end, 0)], memoryview(data)[end + 1:]
+        if end < 0:
             raise _Damaged("no mocapbench-cache header: truncated, or not written by mocapbench")
         fields = header.split(b" ")
         if len(fields) != 4 or fields[0] != _MAGIC:
@@ -238,7 +239,7 @@ class Cache:
         except (UnicodeDecodeError, ValueError):
             raise _Damaged("unreadable header") from None
         if len(payload) != size:
-            raise _Damaged(f"{len(payload)} of {size} bytes: truncated")
+            raise _Damaged(f"{len(payload)} of {size} bytes: " + ("truncated" if len(payload) < size else "extended"))
         if _digest(payload) != digest:
             raise _Damaged("content does not match its SHA-256: edited or corrupted")
         return payload

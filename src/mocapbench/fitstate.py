@@ -14,13 +14,14 @@ description refers to::
 - Values: ``None``, booleans, integers, strings and floats are JSON (non-finite floats
   tagged); lists, tuples and dicts keep their type (``{"$tuple": [...]}``, and
   ``{"$dict": [[key, value], ...]}`` for keys that are not strings; a ``str`` subclass is
-  kept as its text); numpy arrays and scalars
-  of numeric, boolean or string dtype go to the archive (``{"$array": "a3"}``).
+  kept as its text); numpy arrays and scalars of numeric, boolean or string dtype go to the
+  archive (``{"$array": "a3"}``).
 - Torch tensors go to the archive as numpy arrays too (dtypes numpy lacks, such as
   ``bfloat16``, as an integer view of the same width), so torch's unpickler is never used.
   A torch module defined in mocapbench is recorded as its class, its constructor arguments
   (read from same-named attributes of the module, or from :data:`MODULE_ARGS`) and its
-  ``state_dict``; it is rebuilt by calling that constructor and loading the state.
+  ``state_dict``; it is rebuilt by calling that constructor (on torch's ``meta`` device where
+  it can, so no weights are initialised only to be overwritten) and loading the state.
 - A few classes of plain-attribute objects (:data:`PLAIN_OBJECTS`, e.g. scikit-learn's PCA)
   are recorded as their attribute dict, encoded by the same rules.
 
@@ -28,9 +29,10 @@ Anything else (an object of another type, a fitted attribute not named with a tr
 ``_``, a method the registry cannot rebuild) raises :class:`FitStateError` when the model is
 written, so an unsupported model fails at once instead of coming back different.
 
-Only names listed in this module or registered methods are ever turned into code, so a
-planted archive can at worst describe a registered method with odd parameters; torch is
-imported only when a model holds tensors.
+Reading constructs only registered methods, torch modules defined in mocapbench and the
+classes of :data:`PLAIN_OBJECTS`, from JSON values and arrays, and checks every array header
+against the bytes behind it before allocating, so a planted archive can at worst describe a
+registered method with odd parameters. Torch is imported only when a model holds tensors.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import functools
 import importlib
 import inspect
 import io
+import itertools
 import json
 import math
 import sys
@@ -47,7 +50,9 @@ from typing import Any, Callable, Dict, Optional, Tuple
 
 import numpy as np
 
+from mocapbench._optional import MissingDependencyError, require
 from mocapbench.errors import MocapbenchError
+from mocapbench.methods import METHODS, Chain, FunctionMethod, Method, create_method
 
 FORMAT = "mocapbench-fit"
 VERSION = 1
@@ -115,8 +120,6 @@ class _Encoder:
 
     # methods --------------------------------------------------------------------------
     def method(self, m, where: str) -> Dict[str, Any]:
-        from mocapbench.methods import Chain, Method
-
         if not isinstance(m, Method):
             raise FitStateError(f"cannot store {where}: a {_qualname(type(m))} is not a mocapbench method")
         if type(m) is Chain:
@@ -140,8 +143,6 @@ class _Encoder:
 
     # values ---------------------------------------------------------------------------
     def value(self, v, where: str):
-        from mocapbench.methods import Method
-
         t = type(v)
         if v is None or t in (bool, int, str):
             return v
@@ -250,8 +251,6 @@ def registry_name(m) -> str:
     """The registered name that rebuilds method ``m`` from its parameters: one whose factory
     is ``m``'s class (or function), preferring the one whose bound defaults differ least
     from ``m``'s parameters. :class:`FitStateError` when none is registered."""
-    from mocapbench.methods import METHODS, FunctionMethod
-
     params = m.get_params()
     hits = []
     for name in METHODS.list():
@@ -262,16 +261,21 @@ def registry_name(m) -> str:
         else:
             match = inner is type(m) and not args
         if match:
-            hits.append((sum(k not in params or params[k] != v for k, v in keywords.items()), name))
+            hits.append((sum(k not in params or not _same(params[k], v) for k, v in keywords.items()), name))
     if not hits:
         what = m.func.__qualname__ if isinstance(m, FunctionMethod) else type(m).__qualname__
         raise FitStateError(f"cannot store a fitted {what}: no registered method builds it")
     return min(hits)[1]
 
 
-def _rebuildable(m, where: str):
-    from mocapbench.methods import FunctionMethod, create_method
+def _same(a, b) -> bool:
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):  # arrays and other values without one truth value
+        return a is b
 
+
+def _rebuildable(m, where: str):
     name = registry_name(m)
     try:
         fresh = create_method(name, **m.get_params())
@@ -291,8 +295,9 @@ def loads(data: bytes, source: str = "fit") -> Any:
     """The method written by :func:`dumps`; :class:`FitStateError` naming ``source`` when the
     bytes are not such an archive (also when it holds pickled objects: they are never loaded)."""
     try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
+        arrays = _read_arrays(data, source)
+        if _DESCRIPTION not in arrays:
+            raise FitStateError(f"{source}: not a mocapbench fit (no {_DESCRIPTION} member)")
         description = json.loads(arrays.pop(_DESCRIPTION).tobytes().decode("utf-8"))
         if not isinstance(description, dict) or description.get("format") != FORMAT:
             raise FitStateError(f"{source}: not a mocapbench fit (no {FORMAT!r} header)")
@@ -300,13 +305,37 @@ def loads(data: bytes, source: str = "fit") -> Any:
             raise FitStateError(f"{source}: fit format version {description.get('version')!r}; "
                                 f"this mocapbench reads {VERSION}")
         return _Decoder(arrays, source).method(description["model"])
-    except FitStateError:
+    except (FitStateError, MissingDependencyError):  # no torch here: the entry may be sound
         raise
     except MocapbenchError as exc:
         raise FitStateError(f"{source}: cannot rebuild the stored method ({exc})") from None
-    except (ValueError, KeyError, TypeError, AttributeError, IndexError, OSError, EOFError,
+    except (ValueError, KeyError, TypeError, AttributeError, IndexError, OSError, EOFError, ImportError,
             zipfile.BadZipFile, UnicodeDecodeError, RuntimeError) as exc:
         raise FitStateError(f"{source}: not a readable fit ({type(exc).__name__}: {exc})") from None
+
+
+def _read_arrays(data, source: str) -> Dict[str, np.ndarray]:
+    """The arrays of an uncompressed ``.npz``, read with ``allow_pickle=False``, each header
+    checked against the bytes its member really holds before anything is allocated."""
+    arrays = {}
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        for info in zf.infolist():
+            name = info.filename
+            if not name.endswith(".npy") or info.compress_type != zipfile.ZIP_STORED:
+                raise FitStateError(f"{source}: unexpected archive member {name!r} (stored .npy files only)")
+            with zf.open(info) as fh:
+                version = np.lib.format.read_magic(fh)
+                read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                               else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read_header(fh)
+                if dtype.hasobject:
+                    raise FitStateError(f"{source}: {name} holds Python objects, which are never loaded")
+                if math.prod(shape) * dtype.itemsize > info.file_size:
+                    raise FitStateError(f"{source}: {name} claims {shape} {dtype}, more than its "
+                                        f"{info.file_size} bytes")
+            with zf.open(info) as fh:
+                arrays[name[:-4]] = np.lib.format.read_array(fh, allow_pickle=False)
+    return arrays
 
 
 class _Decoder:
@@ -314,8 +343,6 @@ class _Decoder:
         self.arrays, self.source = arrays, source
 
     def method(self, rec):
-        from mocapbench.methods import Chain, create_method
-
         if not isinstance(rec, dict):
             raise FitStateError(f"{self.source}: a method record must be an object, got {type(rec).__name__}")
         if "$chain" in rec:
@@ -379,14 +406,12 @@ class _Decoder:
         raise FitStateError(f"{self.source}: unknown tag {tag!r}")
 
     def _tensor(self, rec):
-        from mocapbench._optional import require
-
         torch = require("torch", purpose="loading a fitted learned method")
         a = self._array(rec["$tensor"])
         dtype = getattr(torch, str(rec["dtype"]), None)
         if not isinstance(dtype, torch.dtype):
             raise FitStateError(f"{self.source}: unknown tensor dtype {rec['dtype']!r}")
-        t = torch.from_numpy(np.array(a, copy=True))
+        t = torch.from_numpy(a if a.flags.writeable else a.copy())
         t = t.view(dtype) if rec.get("raw") else t
         if t.dtype != dtype:
             raise FitStateError(f"{self.source}: tensor holds {t.dtype}, recorded as {dtype}")
@@ -394,8 +419,6 @@ class _Decoder:
         return t.requires_grad_(bool(rec.get("requires_grad")))
 
     def _module(self, rec):
-        from mocapbench._optional import require
-
         torch = require("torch", purpose="loading a fitted learned method")
         module, _, qual = str(rec["$module"]).partition(":")
         if not module.startswith("mocapbench.") or not qual:
@@ -410,13 +433,15 @@ class _Decoder:
         state = self.value(rec["state"])
         if not isinstance(args, dict) or not isinstance(state, dict):
             raise FitStateError(f"{self.source}: a torch module needs argument and state objects")
-        with torch.random.fork_rng(devices=[]):  # the throwaway initial weights touch no global RNG
-            mod = cls(**args)
-        own = mod.state_dict()
-        bad = sorted(k for k, t in state.items() if k in own and getattr(t, "dtype", None) != own[k].dtype)
-        if bad:
-            raise FitStateError(f"{self.source}: {qual} state {bad[0]} has another dtype than the rebuilt module")
-        mod.load_state_dict(state, strict=True)
+        mod = _built_on_meta(torch, cls, args, state)
+        if mod is None:  # a constructor that needs real tensors: build, then copy the weights in
+            with torch.random.fork_rng(devices=[]):  # the throwaway initial weights touch no global RNG
+                mod = cls(**args)
+            own = mod.state_dict()
+            bad = sorted(k for k, t in state.items() if k in own and getattr(t, "dtype", None) != own[k].dtype)
+            if bad:
+                raise FitStateError(f"{self.source}: {qual} state {bad[0]} has another dtype than the rebuilt module")
+            mod.load_state_dict(state, strict=True)
         mod.train(bool(rec.get("training")))
         return _place(mod, rec.get("device"))
 
@@ -432,6 +457,20 @@ class _Decoder:
         obj = cls.__new__(cls)
         obj.__dict__.update(attrs)
         return obj
+
+
+def _built_on_meta(torch, cls, args, state):
+    """The module built without initialising weights (on the ``meta`` device) and given the
+    stored tensors themselves; None when its constructor cannot run there or a tensor the
+    state does not hold is left without data."""
+    try:
+        with torch.device("meta"):
+            mod = cls(**args)
+        mod.load_state_dict(state, strict=True, assign=True)
+    except (RuntimeError, NotImplementedError, TypeError, ValueError):
+        return None
+    tensors = itertools.chain(mod.parameters(), mod.buffers())
+    return None if any(t.is_meta for t in tensors) else mod
 
 
 def _hashable(key):
