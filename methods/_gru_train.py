@@ -341,7 +341,9 @@ def train_loop(net, optimizer, cfg: TrainConfig, sampler: WindowSampler, noise, 
         nonlocal last_val
         last_val = validation_loss(net, val_set)
         state.history.append({"iteration": state.iteration, "lr": lr, "val_loss": last_val,
-                              "train_loss": state.running / state.n_running if state.n_running else None})
+                              "train_loss": state.running / state.n_running if state.n_running else None,
+                              # training wall time so far (validation included): the learning curve's x
+                              "wall_time_s": round(base_wall + time.perf_counter() - started, 3)})
         state.running, state.n_running = 0.0, 0
 
     base_wall = state.wall_time_s

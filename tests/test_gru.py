@@ -43,6 +43,11 @@ def same_weights(a, b):
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+def curve(method):
+    """The training history without its wall times (which no two runs share)."""
+    return [{k: v for k, v in h.items() if k != "wall_time_s"} for h in method.meta_["training"]["history"]]
+
+
 class JitterNoise(NoiseModel):
     """A stand-in noise model without ``batch``: Gaussian jitter on joint 1, joint 2 unobserved
     on even frames (zeros), everything else clean."""
@@ -235,7 +240,7 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
     resumed = tiny(iterations=20).train_model(TRAIN, VAL, seed=1, out=out, resume=True)
     assert resumed.meta_["training"]["iterations_done"] == 20
     assert same_weights(weights(resumed), weights(straight))
-    assert resumed.meta_["training"]["history"] == straight.meta_["training"]["history"]
+    assert curve(resumed) == curve(straight)
     with pytest.raises(MocapbenchError, match="cannot resume.*training"):
         tiny(iterations=20, lr=0.5).train_model(TRAIN, VAL, seed=1, out=out, resume=True)
 
@@ -256,7 +261,7 @@ def test_stateful_and_h0_noise_runs_resume_exactly(tmp_path, extra):
     assert ("hidden" in payload.get("state", {})) == bool(extra.get("stateful"))
     resumed = tiny("gru-gated-1x256", iterations=20, **extra).train_model(TRAIN, VAL, seed=1, out=out, resume=True)
     assert same_weights(weights(resumed), weights(straight))
-    assert resumed.meta_["training"]["history"] == straight.meta_["training"]["history"]
+    assert curve(resumed) == curve(straight)
     plain = tiny("gru-gated-1x256", iterations=20).fit(TRAIN, VAL, seed=1)
     assert not same_weights(weights(plain), weights(straight))
 

@@ -48,6 +48,11 @@ def same_weights(a, b):
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+def curve(method):
+    """The training history without its wall times (which no two runs share)."""
+    return [{k: v for k, v in h.items() if k != "wall_time_s"} for h in method.meta_["training"]["history"]]
+
+
 def identity_net(window, causal, n_joints=2):
     """A network whose learned part is zero: its estimate is the centred input put back."""
     net = SmoothNet(n_joints, window, hidden=4, res_hidden=2, blocks=1, causal=causal).eval()
@@ -164,6 +169,8 @@ def test_validation_loss_goes_down_and_the_schedule_is_followed():
     # each entry records the rate of the step that ended at it: steps 0-29 at lr, 30-59 halved
     assert [h["lr"] for h in hist[1:]] == pytest.approx([0.003, 0.0015, 0.0015])
     assert hist[-1]["val_loss"] < hist[0]["val_loss"]
+    times = [h["wall_time_s"] for h in hist]  # the learning curve's x: training time so far
+    assert times == sorted(times) and times[-1] <= m.meta_["training"]["wall_time_s"]
 
 
 def test_checkpoint_round_trip_names_its_method_and_keeps_its_architecture(tmp_path):
@@ -213,7 +220,7 @@ def test_resume_after_interruption_matches_uninterrupted_run(tmp_path):
     assert from_checkpoint(out).meta_["training"]["iterations_done"] == 7
     resumed = tiny(iterations=16).train_model(TRAIN, VAL, noise="paper", seed=2, out=out, resume=True)
     assert same_weights(weights(resumed), weights(straight))
-    assert resumed.meta_["training"]["history"] == straight.meta_["training"]["history"]
+    assert curve(resumed) == curve(straight)
 
 
 def test_default_training_noise_is_train_mix():
