@@ -5,7 +5,8 @@ same data: 20,000 frames x 21 joints x 3 coordinates (63 tracks, 11 minutes at 3
   the covariance recursion does not depend on the data, so ours runs the steady-state filter
   as fixed IIR filters (``mocapbench.methods._kalman_core._steady_fixed_filter``).
 * ``missing-gated``: the same with 10% of the entries unobserved and the NIS gate on
-  (0.999): the exact recursion, sequential in time, in parallel chunks.
+  (0.999): the exact recursion, sequential in time, in parallel chunks (the smoother's
+  backward pass as an exact linear scan).
 * ``method``: the registered methods as fitted for the thesis's noise (the shared outlier
   detector, outliers down-weighted) on that noise, detector included.
 * filterpy (``KalmanFilter.batch_filter`` + ``rts_smoother``) and pykalman
@@ -13,13 +14,17 @@ same data: 20,000 frames x 21 joints x 3 coordinates (63 tracks, 11 minutes at 3
   only (they are slow); frames per second are converted to the full 63 tracks.
 
 Every case stores ``frames_per_s`` (median round) in ``extra_info``; a peer's case also
-stores ``ours_speedup`` (ours / peer, same model and settings) and prints both. Run with
+stores ``ours_speedup`` (ours / peer, same model and settings) and prints both. Those
+ratios compare cases timed minutes apart; ``test_speedup_missing_gated_interleaved`` times
+ours and filterpy alternately, the ratio to quote when other work shares the machine. Run with
 ``-s`` to see the lines, or ``--benchmark-json=FILE`` to keep them:
 
     python -m pytest bench/test_bench_kalman.py --benchmark-only -q -s
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pytest
@@ -128,6 +133,7 @@ def _pykalman_smooth(z, model):
 
 @pytest.mark.parametrize("model", ["cv", "ca"])
 def test_filterpy(benchmark, tracks, model):
+    pytest.importorskip("filterpy")
     n = PEER_FRAMES["filterpy"]
     z = tracks[:n].reshape(n, -1)
     out = benchmark.pedantic(_filterpy_smooth, (z, model), rounds=1, iterations=1)
@@ -139,6 +145,7 @@ def test_filterpy(benchmark, tracks, model):
 
 
 def test_pykalman(benchmark, tracks):
+    pytest.importorskip("pykalman")
     n = PEER_FRAMES["pykalman"]
     z = tracks[:n].reshape(n, -1)
     out = benchmark.pedantic(_pykalman_smooth, (z, "cv"), rounds=1, iterations=1)
@@ -155,3 +162,27 @@ def _speedup(benchmark, ours_key, peer_fps):
         ratio = RESULTS[ours_key] / peer_fps
         benchmark.extra_info[f"speedup of {ours_key}"] = round(ratio, 1)
         print(f"{ours_key}: {ratio:,.0f}x")
+
+
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_speedup_missing_gated_interleaved(benchmark, tracks, model):
+    """ours / filterpy on the missing-gated case, the two timed alternately (three pairs,
+    median ratio), so that load from other work on the machine hits both alike."""
+    pytest.importorskip("filterpy")
+    n = PEER_FRAMES["filterpy"]
+    mask = np.random.default_rng(1).random(tracks.shape[:2]) > 0.1
+    z = tracks[:n].reshape(n, -1)
+    ratios = []
+
+    def pair():
+        t0 = time.perf_counter()
+        core.kalman(tracks, mask, FPS, Q[model], R, model, smoother=True, gate=0.999)
+        t1 = time.perf_counter()
+        _filterpy_smooth(z, model)
+        t2 = time.perf_counter()
+        ratios.append((T / (t1 - t0)) / (n / (t2 - t1)))
+
+    benchmark.pedantic(pair, rounds=3, iterations=1, warmup_rounds=1)
+    ratio = float(np.median(ratios[-3:]))
+    benchmark.extra_info["speedup"] = round(ratio, 1)
+    print(f"\nours {model} smoother missing-gated / filterpy, interleaved: {ratio:,.0f}x")
