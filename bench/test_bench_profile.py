@@ -103,5 +103,5 @@ def test_detector(benchmark, causal, n_frames, samples):
     assert out.shape == mask.shape and not np.any(out & ~mask)
     fps = n_frames / benchmark.stats.stats.median
     benchmark.extra_info.update(frames=n_frames, frames_per_s=round(fps))
-    ROWS[(f"detector ({'causal' if causal else 'offline'})", n_frames)] = (fps, {"detector": 1.0, "fill": 0.0, "ik": 0.0,
-                                                                                "core": 0.0}, 1.0)
+    label = f"detector ({'causal' if causal else 'offline'})"
+    ROWS[(label, n_frames)] = (fps, {"detector": 1.0, "fill": 0.0, "ik": 0.0, "core": 0.0}, 1.0)

@@ -205,7 +205,7 @@ def _neighbours(base: np.ndarray):
     return prev1, prev2, next1, next2
 
 
-def x_minus_line(x: np.ndarray, xi: np.ndarray, xk: np.ndarray, w: np.ndarray) -> np.ndarray:
+def _x_minus_line(x: np.ndarray, xi: np.ndarray, xk: np.ndarray, w: np.ndarray) -> np.ndarray:
     """``x - (xi + (xk - xi) * w[..., None])``, with one temporary."""
     out = np.subtract(xk, xi)
     out *= w[..., None]
@@ -263,7 +263,7 @@ class _LineTests:
                     scale = (t - i) * (k - t) * 1.0
                 xi, xk = at(i_all), at(k_all)
                 w = (t - i) / np.where(k != i, k - i, 1)
-                resid = x_minus_line(xb, xi, xk, w)
+                resid = _x_minus_line(xb, xi, xk, w)
                 scale = np.clip(scale, 1.0, max_gap_scale)
                 np.divide(np.sqrt(np.einsum("tjc,tjc->tj", resid, resid)), scale, out=self.dist[d][lo:hi])
                 if d == "centre":

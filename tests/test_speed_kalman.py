@@ -33,7 +33,8 @@ def test_linear_scan_is_causal():
     b = rng.normal(size=(300, 2, 3, 2))
     x0 = np.zeros((2, 3, 2))
     full = core.linear_scan(A, b, x0)
-    np.testing.assert_array_equal(core.linear_scan(A[:123], b[:123], x0, chunk=18), core.linear_scan(A, b, x0, chunk=18)[:123])
+    short = core.linear_scan(A[:123], b[:123], x0, chunk=18)
+    np.testing.assert_array_equal(short, core.linear_scan(A, b, x0, chunk=18)[:123])
     np.testing.assert_allclose(core.linear_scan(A[:123], b[:123], x0), full[:123], rtol=0, atol=1e-12)
 
 
