@@ -419,7 +419,7 @@ def test_gru_leaderboard_serves_the_committed_checkpoints():
 
     cfg, learned = _committed()
     assert cfg.datasets == ["bandai-namco-1"]
-    assert cfg.noise == Config.from_toml(ROOT / "bench" / "leaderboard.toml").noise
+    assert cfg.test_conditions() == Config.from_toml(ROOT / "bench" / "leaderboard.toml").test_conditions()
     assert {"gru-1x512", "gru-gated-long-1x256", "bigru-gated-long-1x256"} <= set(learned) <= set(cfg.method_names())
     for name, params in learned.items():
         path = ROOT / params["checkpoint"]
