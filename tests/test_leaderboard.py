@@ -230,3 +230,17 @@ def test_an_existing_markdown_is_refused_before_any_work(tmp_path, capsys):
                  "--cache", str(tmp_path / "c"), "--no-progress"])
     assert code == 2 and f"{md} exists" in capsys.readouterr().err
     assert md.read_text() == "mine" and not (tmp_path / "c").exists()  # nothing was computed
+
+
+def test_without_out_a_rerun_writes_a_fresh_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    cfg = tmp_path / "lb.toml"
+    cfg.write_text('[leaderboard]\ndatasets = ["synthetic"]\nmethods = ["linear-fill"]\nseeds = 1\n'
+                   '[leaderboard.dataset_options.synthetic]\nn_clips = 6\nseconds = 2.0\n')
+    args = ["leaderboard", "--config", str(cfg), "--cache", str(tmp_path / "c"), "--executor", "serial",
+            "--no-progress", "--no-plots"]
+    assert main(args) == 0 and main(args) == 0
+    assert (tmp_path / "mocapbench-results" / "results.jsonl").exists()
+    assert (tmp_path / "mocapbench-results-2" / "results.jsonl").exists()
+    out = capsys.readouterr().out
+    assert "mocapbench-results-2/results.jsonl" in out and "mCE" in out  # the headline is printed

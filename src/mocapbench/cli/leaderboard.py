@@ -36,6 +36,18 @@ def _config(args):
     return cfg
 
 
+DEFAULT_OUT = "mocapbench-results"
+
+
+def fresh_folder(base: Path) -> Path:
+    """``base``, or the first ``base-N`` (N = 2, 3, ...) that holds no results yet."""
+    candidate, n = base, 1
+    while (candidate / "results.jsonl").exists() or (candidate / "leaderboard.md").exists():
+        n += 1
+        candidate = base.with_name(f"{base.name}-{n}")
+    return candidate
+
+
 def _write_text(path: Path, text: str, force: bool) -> None:
     outio.write_atomic(path, text, overwrite=force)
 
@@ -46,7 +58,7 @@ def run_leaderboard(args) -> int:
 
     apply_data_option(args)
     cfg = _config(args)
-    out = Path(args.out)
+    out = Path(args.out) if args.out else fresh_folder(Path(DEFAULT_OUT))
     results_path = out / "results.jsonl"
     md_path = Path(args.markdown) if args.markdown else out / "leaderboard.md"
     # Every output is checked before any work, so a run never fails after an hour on a file.
@@ -134,7 +146,8 @@ def register(sub) -> None:
     p.add_argument("--limit", type=count(1), help="test clips per data set")
     p.add_argument("--checkpoint", action="append", metavar="METHOD=CKPT",
                    help="use a trained model for METHOD instead of fitting it (repeatable)")
-    p.add_argument("--out", default="mocapbench-results", help="output folder (default: %(default)s)")
+    p.add_argument("--out", help=f"output folder (default: {DEFAULT_OUT}, or {DEFAULT_OUT}-2, -3, ... "
+                                 "when that one holds results: a rerun never fails on old output)")
     p.add_argument("--markdown", help="also write the table to this file (e.g. leaderboard.md)")
     p.add_argument("--cache", help="cache folder (default: $MOCAPBENCH_CACHE or ~/.cache/mocapbench)")
     p.add_argument("--executor", default="process", choices=["process", "dask", "serial"])
