@@ -134,3 +134,14 @@ def test_list_verbose_gives_one_described_line_per_entry(kind, capsys):
 def test_list_no_match_suggests(capsys):
     assert main(["list", "methods", "kalmn"]) == 1
     assert "did you mean kalman" in capsys.readouterr().err
+
+
+def test_describe_a_scenario_lists_its_severity_levels(capsys):
+    from mocapbench.cli import main
+    from mocapbench.noise.severity import SEVERITIES
+
+    assert main(["describe", "gaps"]) == 0
+    out = capsys.readouterr().out
+    assert "severities (use as gaps@LEVEL; gaps@0 is clean input):" in out
+    for level, params in enumerate(SEVERITIES["gaps"], start=1):
+        assert f"  {level}: " + ", ".join(f"{k}={v}" for k, v in params.items()) in out

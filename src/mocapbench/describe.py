@@ -11,6 +11,7 @@ import inspect
 import re
 from typing import Any, Dict, List, Optional, Tuple
 
+from mocapbench.noise.severity import LEVELS, SEVERITIES
 from mocapbench.registry import RegistryError
 
 #: kind -> (module, registry attribute), in the order names are searched.
@@ -173,6 +174,8 @@ def describe(kind: str, name: str) -> Dict[str, Any]:
         info["units"] = "positions in metres (benchmark representation)"
     elif kind == "noise":
         info["units"] = "metres and seconds (never frames)"
+        if name in SEVERITIES:
+            info["severities"] = {str(level): params for level, params in zip(LEVELS, SEVERITIES[name])}
     elif kind == "datasets":
         info["units"] = "clips in metres, Y up"
     # A module holds several entries, so its citations are an entry's only where it defers to it.
@@ -254,6 +257,10 @@ def format_text(info: Dict[str, Any], full: bool = False) -> str:
             if "untuned" in p:
                 text += f", else {_value(p['untuned'])}"
             lines.append(text)
+    if info.get("severities"):
+        lines += ["", f"severities (use as {info['name']}@LEVEL; {info['name']}@0 is clean input):"]
+        for level, p in info["severities"].items():
+            lines.append(f"  {level}: " + ", ".join(f"{k}={v}" for k, v in p.items()))
     if info["references"]:
         lines += ["", "references:"] + [f"  - {r}" for r in info["references"]]
     if full and info.get("doc"):
