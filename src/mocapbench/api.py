@@ -52,7 +52,7 @@ def save_bvh(clip: Clip, path: PathLike, positions: Optional[np.ndarray] = None,
     bone-length-constrained IK (as ``mocapbench denoise`` writes). The file is written through
     a temporary file and a rename; an existing ``path`` is replaced only with ``overwrite``.
     Returns the path written."""
-    from mocapbench.denoise import positions_to_bvh
+    from mocapbench.retarget import positions_to_bvh
 
     source = getattr(clip, "bvh", None)
     if source is None:

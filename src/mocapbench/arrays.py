@@ -7,10 +7,14 @@ never structured or object), and its shape times the item size is exactly what t
 holds after the header, and at most :data:`MAX_ARRAY_BYTES`. Only then is the array
 allocated and read, so a 128-byte file claiming 45 TiB costs nothing. An ``.npz`` is read
 member by member the same way. Every failure is an :class:`InputError` naming the file.
+
+Positions go out through :func:`npy_bytes` and :func:`csv_text` (the payloads of
+``mocapbench convert`` and ``denoise --positions``).
 """
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import zipfile
@@ -23,7 +27,7 @@ from numpy.lib import format as npformat
 
 from mocapbench.errors import InputError
 
-__all__ = ["MAX_ARRAY_BYTES", "read_npy_stream", "load_npy", "read_npz_arrays"]
+__all__ = ["MAX_ARRAY_BYTES", "read_npy_stream", "load_npy", "read_npz_arrays", "npy_bytes", "csv_text"]
 
 #: The largest array read (a float64 (T, J, 3) clip of 1 M frames x 100 joints is 2.4 GB); a
 #: header claiming more is refused before any memory is taken.
@@ -120,3 +124,21 @@ def read_npz_arrays(path, fields: Dict[str, str]) -> Dict[str, np.ndarray]:
 def _one_line(exc: BaseException, limit: int = 200) -> str:
     text = " ".join(str(exc).split())
     return text if len(text) <= limit else text[:limit] + "..."
+
+
+def csv_text(positions: np.ndarray, names) -> str:
+    """CSV text of (T, J, 3) positions: a header row naming every joint's x, y and z
+    (``Hips_x,Hips_y,Hips_z,...``), then one row per frame (10 significant digits)."""
+    T, J, _ = positions.shape
+    header = ",".join(f"{n}_{a}" for n in names for a in "xyz") + "\n"
+    if T == 0:
+        return header
+    row = ",".join(["%.10g"] * (3 * J)) + "\n"
+    return header + (row * T) % tuple(positions.reshape(-1).tolist())
+
+
+def npy_bytes(positions: np.ndarray) -> bytes:
+    """The ``.npy`` bytes of ``positions`` as a contiguous float64 array (no pickle)."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(positions, dtype=np.float64), allow_pickle=False)
+    return buf.getvalue()

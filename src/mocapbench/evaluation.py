@@ -1,5 +1,7 @@
 """Fit a method on a training split, corrupt a test split, denoise, score: the one pipeline
-behind ``evaluate``, ``score`` and the leaderboard."""
+behind ``evaluate``, ``score`` and the leaderboard; and :func:`prepare_method`, a method made
+ready to denoise a user's capture (fitted on a data set, loaded from a checkpoint, or its
+defaults)."""
 
 from __future__ import annotations
 
@@ -9,7 +11,13 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from mocapbench.errors import MocapbenchError
+from mocapbench.datasets.registry import load_dataset
+from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.hints import skeleton_difference
+from mocapbench.methods import create_method
+from mocapbench.methods.base import Chain
+from mocapbench.metrics import score
+from mocapbench.noise import corrupt
 from mocapbench.tuning import Budget, tune
 
 
@@ -20,8 +28,6 @@ def _freeze(options: Optional[Dict[str, Any]]) -> Tuple[Tuple[str, Any], ...]:
 
 @lru_cache(maxsize=8)
 def _dataset_cached(name: str, frozen_options):
-    from mocapbench.datasets.registry import load_dataset
-
     return load_dataset(name, **dict(frozen_options))
 
 
@@ -31,8 +37,6 @@ def get_dataset(name: str, options: Optional[Dict[str, Any]] = None):
 
 
 def check_compatible(train_ds, test_ds) -> None:
-    from mocapbench.hints import skeleton_difference
-
     a, b = train_ds.skeleton, test_ds.skeleton
     if not a.same_topology(b):
         what = skeleton_difference(a, b, f"training data {train_ds.name!r}", f"test data {test_ds.name!r}")
@@ -41,8 +45,6 @@ def check_compatible(train_ds, test_ds) -> None:
 
 # -- metrics --------------------------------------------------------------------
 def score_arrays(clean: np.ndarray, pred: np.ndarray, skeleton) -> Dict[str, float]:
-    from mocapbench.metrics import score
-
     pred = np.asarray(pred, dtype=np.float64)
     if pred.shape != clean.shape:
         raise MocapbenchError(f"prediction has shape {pred.shape}, expected {clean.shape}")
@@ -64,18 +66,91 @@ def fit_method(method: str, params: Dict[str, Any], train_ds, noise: Any, seed: 
                limit: Optional[int] = None, metric: str = "mse", budget: Optional[Budget] = None):
     """A method fitted on the training split and tuned (:func:`mocapbench.tuning.tune`) on the
     validation split corrupted with ``noise`` (the first ``limit`` clips of each where given)."""
-    from mocapbench.methods import create_method
-
     m = create_method(method, **(params or {}))
     return tune(m, train_ds.clips("train", limit=limit), train_ds.clips("validation", limit=limit),
                 noise=noise, seed=seed, metric=metric, budget=budget or Budget())
 
 
+def _stages(method) -> list:
+    return list(method.stages) if isinstance(method, Chain) else [method]
+
+
+def fitted_values(method) -> Dict[str, Any]:
+    """The values the tuner chose, per stage (``stage.param`` in a chain): what the summary reports."""
+    out: Dict[str, Any] = {}
+    stages = _stages(method)
+    names = getattr(method, "name", "").split("+") if len(stages) > 1 else [""]
+    records = (getattr(method, "tuning_", None) or {}).get("stages", [])
+    for stage_name, record in zip(names, records):
+        for key, value in (record.get("chosen") or {}).items():
+            out[f"{stage_name}.{key}" if stage_name else key] = value
+    return out
+
+
+def body_topology_error(capture_skeleton, data_skeleton, data_name: str) -> Optional[str]:
+    """Why a capture's body cannot be served by a method fitted on data set ``data_name``
+    (its skeleton ``data_skeleton``), or None when the topologies match."""
+    if capture_skeleton.same_topology(data_skeleton):
+        return None
+    what = skeleton_difference(data_skeleton, capture_skeleton, "the data set", "the capture")
+    return (f"the capture's skeleton does not match data set {data_name!r}'s ({what}); a method fitted on "
+            f"a data set serves its skeleton only")
+
+
+def prepare_method(name: str, params: Optional[Dict[str, Any]] = None, *, dataset: Optional[str] = None,
+                   checkpoint: Optional[str] = None, noise: str = "train-mix", seed: int = 0,
+                   skeleton=None, dataset_options: Optional[Dict[str, Any]] = None):
+    """The method ``name`` (``a+b`` chains too) with ``params``, ready to denoise, and a
+    description of how it was fitted (a dict with ``how`` and ``text``).
+
+    With ``dataset`` (a registered name or a folder of BVH files) it is fitted and tuned
+    (:func:`mocapbench.tuning.tune`) on that data set's train and validation splits (``noise``
+    and ``seed`` are what the tuner corrupts its validation clips with: by default the blind
+    protocol's training mix, since a capture's noise is not known; ``dataset_options`` go to the data set, e.g. the ``units`` of a
+    folder); ``skeleton`` (the capture's), if given, must match the data set's.
+    With ``checkpoint`` it goes to the method's ``checkpoint`` parameter and the stages that
+    take it load it. Otherwise a method that learns nothing runs with its documented
+    defaults, and one with ``needs_fit`` is an error.
+    """
+    params = dict(params or {})
+    if checkpoint is not None:
+        params["checkpoint"] = str(checkpoint)
+    method = create_method(name, **params)
+    if dataset is not None:
+        ds = get_dataset(dataset, dataset_options)
+        if skeleton is not None:
+            err = body_topology_error(skeleton, ds.skeleton, dataset)
+            if err:
+                raise InputError(err)
+        train, validation = ds.clips("train"), ds.clips("validation")
+        if not train:
+            raise MocapbenchError(f"data set {dataset!r} has no training clips")
+        tune(method, train, validation, noise=noise, seed=seed)
+        info = {"how": "dataset", "dataset": dataset, "train_clips": len(train),
+                "validation_clips": len(validation), "noise": str(noise), "seed": int(seed),
+                "text": f"fitted on {dataset} ({len(train)} train, {len(validation)} validation clips, "
+                        f"noise {noise}, seed {seed})"}
+        info["skeleton"] = ds.skeleton
+    elif checkpoint is not None:
+        for stage in _stages(method):
+            if "checkpoint" in stage.get_params():
+                stage.fit([], [], noise=noise, seed=seed)  # a checkpointed stage loads in fit
+            elif stage.needs_fit:
+                raise MocapbenchError(f"{type(stage).__name__} in {name!r} learns from data and takes no "
+                                      f"checkpoint: give --dataset D")
+        info = {"how": "checkpoint", "checkpoint": str(checkpoint), "text": f"loaded from {checkpoint}"}
+    elif method.needs_fit:
+        raise MocapbenchError(f"method {name!r} learns from data: give --dataset D (fitted on its train and "
+                              f"validation splits) or --checkpoint CKPT")
+    else:
+        info = {"how": "defaults", "text": "not fitted: the method's documented defaults (give --dataset D "
+                                           "to tune it on a data set's validation clips)"}
+    return method, info
+
+
 def run_cell(model, test_clips: Sequence, noise: str, seed: int) -> Dict[str, Any]:
     """Corrupt every test clip with (noise, seed), denoise, score. Returns per-clip metrics and
     the denoising throughput."""
-    from mocapbench.noise import corrupt
-
     per_clip: Dict[str, Dict[str, float]] = {}
     frames, seconds = 0, 0.0
     for clip in test_clips:

@@ -10,13 +10,13 @@ existing file is only replaced with ``--force``.
 
 from __future__ import annotations
 
-import io
 import warnings
 from pathlib import Path
 
-import numpy as np
 
 from mocapbench import io as outio
+from mocapbench.arrays import csv_text, npy_bytes
+from mocapbench.datasets import bvh
 from mocapbench.datasets.bvh_dataset import units_to_scale
 from mocapbench.errors import MocapbenchError
 from mocapbench.units import check_units, parse_units
@@ -24,25 +24,7 @@ from mocapbench.units import check_units, parse_units
 FORMATS = (".npy", ".csv")
 
 
-def csv_text(positions: np.ndarray, names) -> str:
-    """CSV text of (T, J, 3) positions: a header row, then one row per frame."""
-    T, J, _ = positions.shape
-    header = ",".join(f"{n}_{a}" for n in names for a in "xyz") + "\n"
-    if T == 0:
-        return header
-    row = ",".join(["%.10g"] * (3 * J)) + "\n"
-    return header + (row * T) % tuple(positions.reshape(-1).tolist())
-
-
-def npy_bytes(positions: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(positions, dtype=np.float64), allow_pickle=False)
-    return buf.getvalue()
-
-
 def run(args) -> int:
-    from mocapbench.datasets import bvh
-
     out = Path(args.output)
     suffix = out.suffix.lower()
     if suffix not in FORMATS:

@@ -3,7 +3,7 @@ noisy capture into a BVH that opens in Blender or MotionBuilder.
 
 The output has the input's skeleton, joint order, channel layout and frame rate; its
 rotations are solved by bone-length-constrained IK from the method's denoised positions, the
-twist about each bone taken from the input (see mocapbench/denoise.py). Joints treated as
+twist about each bone taken from the input (see mocapbench/retarget.py). Joints treated as
 missing (``--missing-zero``: at the world origin; the detector, on by default: broken bones)
 are listed in a sidecar ``OUT.bvh.missing.json`` that ``mocapbench view`` draws in red.
 
@@ -25,11 +25,13 @@ the per-joint table, and in HTML the per-joint plots, before and after.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
+from mocapbench import denoise as dn
 from mocapbench import io as outio
 from mocapbench import diagnostics_report as report
 from mocapbench.datasets import bvh as bvhfile
@@ -104,13 +106,64 @@ def _check_units(path: Path, units) -> None:
         warnings.warn(note)
 
 
-def run(args) -> int:
-    from mocapbench import denoise as dn
+def format_summary(s: Dict[str, Any]) -> str:
+    """The printed summary of one file, from :func:`mocapbench.denoise.denoise_file`'s dict
+    (``--json`` prints the dict itself)."""
+    m = s["missing"]
+    params = ", ".join(f"{k}={v!r}" for k, v in s["params"].items()) or "defaults"
+    lines = [
+        f"{s['input']} -> {s['output']}",
+        f"  method      {s['method']} ({params}); {s['fit']}",
+    ]
+    if s.get("fitted"):
+        lines.append("  fitted      " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                                  for k, v in s["fitted"].items()))
+    lines += [
+        f"  clip        {s['frames']} frames at {s['fps']:g} fps, {s['joints']} body joints "
+        f"({s['bvh_joints']} in the file), units {s['units']}",
+        f"  missing     {m['total']['joint_frames']} joint-frames in {m['total']['frames']} frames "
+        f"(at the origin: {m['zero']['joint_frames']} in {m['zero']['frames']} frames"
+        + ("" if s["missing_zero"] else ", not checked") + f"; detected: {m['detected']['joint_frames']} in "
+        f"{m['detected']['frames']} frames" + ("" if s["detect"] else ", detector off") + ")",
+        f"  written     IK reconstruction error {s['reconstruction_mm']['mean']:.3g} mm mean, "
+        f"{s['reconstruction_mm']['max']:.3g} mm max (file vs the method's positions)",
+    ]
+    extra = [p for p in (s.get("sidecar"), s.get("positions")) if p]
+    if extra:
+        lines.append("  also        " + ", ".join(extra))
+    for note in s.get("notes", []):
+        lines.append(f"  note        {note}")
+    lines.append(f"  time        {s['wall_time_s']:.2f} s")
+    return "\n".join(lines)
 
+
+def collect_inputs(inputs: Sequence[Union[str, os.PathLike]]) -> Tuple[List[Tuple[Path, Path]], bool]:
+    """``[(file, name relative to its run), ...]`` and whether the run is a multi-file one
+    (several inputs or a folder). A folder contributes every ``*.bvh`` below it."""
+    out: List[Tuple[Path, Path]] = []
+    multi = len(inputs) > 1
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            multi = True
+            files = sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() == ".bvh")
+            if not files:
+                raise MocapbenchError(f"no .bvh files under {p}")
+            out.extend((f, f.relative_to(p)) for f in files)
+        else:
+            out.append((p, Path(p.name)))
+    names = [str(r) for _, r in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise MocapbenchError(f"several inputs would write the same output: {', '.join(dup)}")
+    return out, multi
+
+
+def run(args) -> int:
     apply_data_option(args)
     params = parse_params(args.param)
     args.units = parse_units(args.units)
-    inputs, multi = dn.collect_inputs(args.inputs)
+    inputs, multi = collect_inputs(args.inputs)
     if not multi:
         _check_units(inputs[0][0], args.units)  # before any fit
     out = Path(args.output)
@@ -175,7 +228,7 @@ def run(args) -> int:
             continue
         summaries.append(s)
         if not args.json and not args.quiet:
-            print("\n".join([dn.format_summary(s)] + report.summary_lines(d)
+            print("\n".join([format_summary(s)] + report.summary_lines(d)
                             + [f"  warning     {w}" for w in d["warnings"]]
                             + ([f"  report      {s['report']}"] if s.get("report") else [])))
         elif args.quiet:
