@@ -522,33 +522,84 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
     return FilterResult(states[0], states[1], np.arange(T), *extra)
 
 
+#: the covariance recursion of a long input runs in this many chunks (see _covariance_recursion)
+COV_CHUNKS = 8
+#: ... when each has at least this many frames; shorter inputs run the plain loop
+COV_MIN_CHUNK = 4096
+#: chunk covariances merge when every entry agrees to this, relative to sqrt(P_ii P_jj)
+COV_RTOL = 1e-14
+
+
+def _cov_loop(mod: _Model, P: np.ndarray, used: np.ndarray, R: np.ndarray, Ps: np.ndarray, Ks: np.ndarray,
+              ref: Optional[np.ndarray] = None, check_every: int = 8) -> int:
+    """The predict/update of :meth:`_Model.update_cov` for frames 0 .. len(used)-1 from ``P``
+    ((..., J, n*n), any leading batch shape), written into ``Ps`` / ``Ks``, in place. With
+    ``ref`` (a previous run's covariances of the same frames) it stops where the two agree
+    to :data:`COV_RTOL` and returns the number of frames written."""
+    n = mod.n
+    FF, Q = mod.FF, mod.Q
+    Pp = np.empty(P.shape)
+    outer = np.empty(P.shape[:-1] + (n, n))
+    S = np.empty(P.shape[:-1])
+    ii = [i * n + i for i in range(n) for j in range(n)]  # entry (i, j)'s variances: P_ii, P_jj
+    jj = [j * n + j for i in range(n) for j in range(n)]
+    for t in range(used.shape[0]):
+        np.matmul(P, FF, out=Pp)
+        Pp += Q
+        p0 = Pp[..., :n]
+        np.add(Pp[..., 0], R[t], out=S)
+        w = np.divide(used[t], S, out=S)
+        np.multiply(p0[..., :, None], p0[..., None, :], out=outer)
+        P = Ps[t]
+        np.multiply(outer.reshape(P.shape), w[..., None], out=P)
+        np.subtract(Pp, P, out=P)
+        np.multiply(p0, w[..., None], out=Ks[t])
+        if ref is not None and (t + 1) % check_every == 0:
+            tol = COV_RTOL * np.sqrt(np.abs(P[..., ii] * P[..., jj]))
+            if np.all(np.abs(P - ref[t]) <= tol):
+                return t + 1
+    return used.shape[0]
+
+
 def _covariance_recursion(mod: _Model, P0: np.ndarray, use: np.ndarray, R_t: Optional[np.ndarray]):
     """(T, J, n*n) filtered covariances and (T, J, n) gains where they do not depend on the
     data (no gate): the predict/update of :meth:`_Model.update_cov` frame after frame,
     vectorised over joints; ``R_t`` (T, J) the measurement variances, None for the joints'
-    own."""
+    own.
+
+    The Riccati recursion forgets its start, so a long input is cut into :data:`COV_CHUNKS`
+    chunks run at once (each from the prior); then, chunk after chunk, the true covariance
+    from its predecessor's end is stepped until it agrees with that first run to
+    :data:`COV_RTOL` (entry by entry, relative to the entry's variances), where the first
+    run's values stand. A chunk that never agrees is thus simply run again in full: the
+    sequential loop.
+    """
     T, J = use.shape
     n = mod.n
-    Ps = np.empty((T, J, n * n))
-    Ks = np.empty((T, J, n))
     R = np.broadcast_to(mod.R, (T, J)) if R_t is None else R_t
     used = use.astype(np.float64)
-    FF, Q = mod.FF, mod.Q
-    Pp = np.empty((J, n * n))
-    outer = np.empty((J, n, n))
-    S = np.empty(J)
-    P = P0
-    for t in range(T):  # sequential in time (the Riccati recursion): the ops of update_cov, in place
-        np.matmul(P, FF, out=Pp)
-        Pp += Q
-        p0 = Pp[:, :n]
-        np.add(Pp[:, 0], R[t], out=S)
-        w = np.divide(used[t], S, out=S)
-        np.multiply(p0[:, :, None], p0[:, None, :], out=outer)
-        P = Ps[t]
-        np.multiply(outer.reshape(J, n * n), w[:, None], out=P)
-        np.subtract(Pp, P, out=P)
-        np.multiply(p0, w[:, None], out=Ks[t])
+    Ps = np.empty((T, J, n * n))
+    Ks = np.empty((T, J, n))
+    L = -(-T // COV_CHUNKS)
+    if L < COV_MIN_CHUNK:
+        _cov_loop(mod, P0, used, R, Ps, Ks)
+        return Ps, Ks
+    C = -(-T // L)
+    full = (C - 1) * L  # chunks 0 .. C-2 have L frames, the last the rest
+    body = (slice(0, full),)
+
+    def chunks(a):  # (T, ...) -> (L, C-1, ...) views of the full chunks, step-major
+        return a[body].reshape((C - 1, L) + a.shape[1:]).swapaxes(0, 1)
+
+    Pc = np.empty((L, C - 1, J, n * n))
+    Kc = np.empty((L, C - 1, J, n))
+    _cov_loop(mod, np.broadcast_to(P0, (C - 1, J, n * n)), chunks(used), chunks(R), Pc, Kc)
+    Ps[body] = Pc.swapaxes(0, 1).reshape(full, J, n * n)
+    Ks[body] = Kc.swapaxes(0, 1).reshape(full, J, n)
+    for c in range(1, C):  # chunk 0 started from the true prior; the others from their predecessor
+        lo, hi = c * L, min(T, (c + 1) * L)
+        ref = Ps[lo:hi].copy() if c < C - 1 else None
+        _cov_loop(mod, Ps[lo - 1], used[lo:hi], R[lo:hi], Ps[lo:hi], Ks[lo:hi], ref=ref)
     return Ps, Ks
 
 
