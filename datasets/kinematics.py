@@ -37,9 +37,12 @@ def _check_order(order: str, lengths=(1, 2, 3)) -> str:
     return up
 
 
-def axis_rotation(axis: str, angles_deg) -> np.ndarray:
-    """(..., 3, 3) rotations by ``angles_deg`` (...) about one axis ``"X"``, ``"Y"`` or ``"Z"``."""
-    a = np.deg2rad(np.asarray(angles_deg, dtype=np.float64))
+def axis_rotation(axis: str, angles, degrees: bool = True) -> np.ndarray:
+    """(..., 3, 3) rotations by ``angles`` (..., degrees, or radians with ``degrees=False``)
+    about one axis ``"X"``, ``"Y"`` or ``"Z"``."""
+    a = np.asarray(angles, dtype=np.float64)
+    if degrees:
+        a = np.deg2rad(a)
     return _axis_matrix(_AXIS[axis.upper()], np.cos(a), np.sin(a))
 
 
@@ -95,18 +98,20 @@ def euler_entries(radians_by_axis: np.ndarray, order: str):
     return m
 
 
-def euler_to_matrix(angles_deg, order: str) -> np.ndarray:
-    """(..., n) angles in degrees -> (..., 3, 3) rotation ``R_order[0] @ R_order[1] @ ...``.
+def euler_to_matrix(angles, order: str, degrees: bool = True) -> np.ndarray:
+    """(..., n) angles in degrees (radians with ``degrees=False``) -> (..., 3, 3) rotation
+    ``R_order[0] @ R_order[1] @ ...``.
 
     ``order`` has one letter per angle (normally 3: any of the 6 Tait-Bryan orders such as
     ``"ZXY"``, or a repeated-axis order such as ``"ZXZ"``).
     """
     order = _check_order(order)
-    a = np.asarray(angles_deg, dtype=np.float64)
+    a = np.asarray(angles, dtype=np.float64)
     if a.shape[-1:] != (len(order),):
         raise ValueError(f"order {order!r} needs angles of shape (..., {len(order)}), got {a.shape}")
     # Angle-major copy: each angle's values contiguous for the elementwise work.
-    return _assemble(euler_entries(np.deg2rad(np.moveaxis(a, -1, 0)), order), a.shape[:-1])
+    by_axis = np.moveaxis(a, -1, 0)
+    return _assemble(euler_entries(np.deg2rad(by_axis) if degrees else by_axis, order), a.shape[:-1])
 
 
 def matrix_to_euler(R, order: str) -> np.ndarray:

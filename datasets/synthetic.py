@@ -24,6 +24,7 @@ import numpy as np
 
 from mocapbench.errors import InputError
 
+from .kinematics import axis_rotation, euler_to_matrix, forward_kinematics
 from .registry import Dataset, register_dataset
 from .representation import to_representation
 from .skeleton import Clip, Skeleton
@@ -72,25 +73,7 @@ def synthetic_skeleton() -> Skeleton:
 SKELETON = synthetic_skeleton()
 
 
-# -- rotations and forward kinematics --------------------------------------------------------
-def _rx(a):
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
-
-
-def _ry(a):
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
-
-
-def _rz(a):
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
+# -- rotations and the pose ----------------------------------------------------------------
 def euler(angles: np.ndarray) -> np.ndarray:
     """(..., 3) angles (x, y, z) in radians -> (..., 3, 3) ``Ry @ Rz @ Rx`` (X applied first).
 
@@ -99,37 +82,21 @@ def euler(angles: np.ndarray) -> np.ndarray:
     X angle tilts an upward bone (the spine) forward and turns the toes down. A positive Z
     angle moves a hanging limb towards +X (outwards on the left, inwards on the right).
     """
-    ca, sa = np.cos(angles[..., 0]), np.sin(angles[..., 0])
-    cb, sb = np.cos(angles[..., 1]), np.sin(angles[..., 1])
-    cc, sc = np.cos(angles[..., 2]), np.sin(angles[..., 2])
-    # Rz @ Rx, written out, then Ry on the left (cheaper than stacking three matrices)
-    m0 = (cc, -sc * ca, sc * sa)
-    m1 = (sc, cc * ca, -cc * sa)
-    m2 = (0.0, sa, ca)
-    out = np.empty(angles.shape[:-1] + (3, 3))
-    for k in range(3):
-        out[..., 0, k] = cb * m0[k] + sb * m2[k]
-        out[..., 1, k] = m1[k]
-        out[..., 2, k] = -sb * m0[k] + cb * m2[k]
-    return out
+    return euler_to_matrix(np.asarray(angles, dtype=np.float64)[..., [1, 2, 0]], "YZX", degrees=False)
 
 
-def forward_kinematics(skel: Skeleton, local: np.ndarray, root_rot: np.ndarray):
-    """Positions relative to the root (T, J, 3) and global rotations (T, J, 3, 3).
+def pose(local: np.ndarray, root_rot: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Positions relative to the root (T, J, 3) and global rotations (T, J, 3, 3) of
+    :data:`SKELETON` (:func:`~mocapbench.datasets.kinematics.forward_kinematics`).
 
     ``local`` (T, J, 3, 3) rotates each joint's children; ``root_rot`` (T, 3, 3) orients the
-    root. The loop runs over joints (parents come first), vectorized over frames.
+    root, which sits at the origin.
     """
-    t = local.shape[0]
-    glob = np.empty_like(local)
-    pos = np.zeros((t, skel.n_joints, 3))
-    for j, p in enumerate(skel.parents):
-        if p < 0:
-            glob[:, j] = root_rot @ local[:, j]
-        else:
-            glob[:, j] = glob[:, p] @ local[:, j]
-            pos[:, j] = pos[:, p] + glob[:, p] @ skel.offsets[j]
-    return pos, glob
+    rot = np.array(local, dtype=np.float64, copy=True)
+    rot[:, SKELETON.root] = root_rot @ rot[:, SKELETON.root]
+    offsets = np.broadcast_to(SKELETON.offsets, rot.shape[:2] + (3,)).copy()
+    offsets[:, SKELETON.root] = 0.0
+    return forward_kinematics(SKELETON.parents, rot, offsets, return_rotations=True)
 
 
 def _contact_points(pos, glob) -> np.ndarray:
@@ -428,8 +395,8 @@ def generate(kind: str, index: int, seed: int = 0, seconds: float = 8.0, fps: fl
         raise InputError(f"unknown synthetic motion {kind!r}; use one of {sorted(set(KINDS))}")
     local = euler(m.angles)
     pelvis = euler(m.pelvis)
-    root_rot = _ry(m.heading) @ pelvis
-    rel, glob = forward_kinematics(SKELETON, local, root_rot)
+    root_rot = axis_rotation("Y", m.heading, degrees=False) @ pelvis
+    rel, glob = pose(local, root_rot)
     start = rng.uniform(-2.0, 2.0, size=2)
     return rel + place_on_floor(rel, glob, start)[:, None, :]
 
@@ -475,5 +442,5 @@ class SyntheticDataset(Dataset):
         return SKELETON
 
 
-__all__ = ["SyntheticDataset", "SKELETON", "synthetic_skeleton", "generate", "euler", "forward_kinematics",
+__all__ = ["SyntheticDataset", "SKELETON", "synthetic_skeleton", "generate", "euler", "pose",
            "place_on_floor", "KINDS"]

@@ -357,6 +357,8 @@ def _exp_soa(w):
     return r
 
 
+# The solver's own FK, not datasets.kinematics.forward_kinematics: it works in the frames-last
+# (3, 3, J, T) layout of the solver's Jacobian products, one step per depth level, for speed.
 def _fk_soa(local, topo):
     """forward_kinematics with rotations (3, 3, J, T) and positions (3, J, T)."""
     glob = np.empty_like(local)

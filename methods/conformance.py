@@ -23,6 +23,7 @@ from typing import Callable, Iterable, List, Optional, Tuple
 
 import numpy as np
 
+from mocapbench.datasets.kinematics import axis_rotation, forward_kinematics
 from mocapbench.datasets.representation import to_representation
 from mocapbench.datasets.skeleton import Clip, Skeleton
 from mocapbench.tuning import Budget, tunable, tune
@@ -51,21 +52,11 @@ def toy_clip(seed: int, n_frames: int = 120, name: str = "toy") -> Clip:
     amp = rng.uniform(0.1, 0.6, size=(skel.n_joints, 2))
     az = amp[:, 0] * np.sin(2 * np.pi * freq[:, 0] * t[:, None] + phase[:, 0])  # (T, J)
     ax = amp[:, 1] * np.sin(2 * np.pi * freq[:, 1] * t[:, None] + phase[:, 1])
-    cz, sz, cx, sx = np.cos(az), np.sin(az), np.cos(ax), np.sin(ax)
-    zero, one = np.zeros_like(az), np.ones_like(az)
-    rz = np.stack([np.stack([cz, -sz, zero], -1), np.stack([sz, cz, zero], -1), np.stack([zero, zero, one], -1)], -2)
-    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, cx, -sx], -1), np.stack([zero, sx, cx], -1)], -2)
-    local = rz @ rx  # (T, J, 3, 3)
-    glob = np.empty_like(local)
-    world = np.zeros((n_frames, skel.n_joints, 3))
+    local = axis_rotation("Z", az, degrees=False) @ axis_rotation("X", ax, degrees=False)  # (T, J, 3, 3)
     root_path = np.stack([0.8 * t, 0.9 + 0.02 * np.sin(4 * t), 0.1 * np.sin(t)], -1)
-    for j, p in enumerate(skel.parents):
-        if p < 0:
-            glob[:, j] = local[:, j]
-            world[:, j] = root_path
-        else:
-            glob[:, j] = glob[:, p] @ local[:, j]
-            world[:, j] = world[:, p] + np.einsum("tij,j->ti", glob[:, p], skel.offsets[j])
+    offsets = np.broadcast_to(skel.offsets, (n_frames, skel.n_joints, 3)).copy()
+    offsets[:, skel.root] = root_path
+    world = forward_kinematics(skel.parents, local, offsets)
     return Clip(name, to_representation(world, skel.root), skel, FPS, origin=world[0, skel.root])
 
 

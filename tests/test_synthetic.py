@@ -12,8 +12,8 @@ from mocapbench.datasets.synthetic import (
     SKELETON,
     SyntheticDataset,
     euler,
-    forward_kinematics,
     place_on_floor,
+    pose,
 )
 from mocapbench.errors import InputError
 
@@ -112,7 +112,7 @@ def test_skeleton_is_a_mirrorable_human_body():
     assert SKELETON.names[perm[J["Hand_L"]]] == "Hand_R"
     np.testing.assert_allclose(SKELETON.offsets[perm] * [-1, 1, 1], SKELETON.offsets, atol=0)
     # rest pose, root on the floor-standing height: proportions of a ~1.75 m adult
-    rest, glob = forward_kinematics(SKELETON, np.tile(np.eye(3), (1, 21, 1, 1)), np.eye(3)[None])
+    rest, glob = pose(np.tile(np.eye(3), (1, 21, 1, 1)), np.eye(3)[None])
     world = rest + place_on_floor(rest, glob)[:, None]
     y = world[0, :, 1]
     assert 0.95 <= y[J["Hips"]] <= 1.05
@@ -208,3 +208,28 @@ def test_representation_round_trips(default):
     world = to_world(clip.positions, SKELETON.root, clip.origin)
     np.testing.assert_allclose(world, clip.world(), atol=0)
     assert np.abs(clip.positions[1:, SKELETON.root]).max() > 0.01  # the root really moves
+
+
+def test_pose_is_the_one_forward_kinematics():
+    # pose() is kinematics.forward_kinematics with the root's rotation applied and the root at
+    # the origin: a hand-worked bone (a child one unit along +Y, its parent turned 90 degrees
+    # about Z) and the general case against the plain reference loop.
+    from mocapbench.datasets.kinematics import forward_kinematics_reference
+
+    rng = np.random.default_rng(5)
+    local = euler(rng.normal(0, 0.6, (4, SKELETON.n_joints, 3)))
+    root_rot = euler(rng.normal(0, 0.6, (4, 3)))
+    rel, glob = pose(local, root_rot)
+    ref_local = local.copy()
+    ref_local[:, SKELETON.root] = root_rot @ local[:, SKELETON.root]
+    offsets = np.broadcast_to(SKELETON.offsets, (4, SKELETON.n_joints, 3)).copy()
+    offsets[:, SKELETON.root] = 0.0
+    ref_pos, ref_glob = forward_kinematics_reference(SKELETON.parents, ref_local, offsets, return_rotations=True)
+    np.testing.assert_allclose(rel, ref_pos, atol=1e-12)
+    np.testing.assert_allclose(glob, ref_glob, atol=1e-12)
+    np.testing.assert_array_equal(rel[:, SKELETON.root], 0.0)
+    quarter = euler(np.array([0.0, 0.0, np.pi / 2]))  # +Y turns to -X
+    spine = J["Spine"]
+    turned = pose(np.tile(np.eye(3), (1, SKELETON.n_joints, 1, 1)), quarter[None])[0][0, spine]
+    off = SKELETON.offsets[spine]
+    np.testing.assert_allclose(turned, [-off[1], off[0], off[2]], atol=1e-15)

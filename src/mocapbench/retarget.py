@@ -63,6 +63,8 @@ def swing_towards(local: np.ndarray, targets: np.ndarray, skeleton: Skeleton) ->
     out = np.array(local, dtype=np.float64, copy=True)
     glob = np.empty_like(out)
     pos = np.zeros((t, n, 3))
+    # Not datasets.kinematics.forward_kinematics: each joint's turn needs its parent's world
+    # rotation after the parent's own turn, so the swing and the FK share one pass.
     for j in range(n):  # parents come before children
         p = int(parents[j])
         kids = np.flatnonzero((parents == j) & (np.linalg.norm(offsets, axis=1) > 1e-12))

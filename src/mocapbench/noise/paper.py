@@ -11,6 +11,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
+from mocapbench.datasets.kinematics import axis_rotation
 from mocapbench.errors import InputError
 
 from . import NoiseModel, NoisySample, register_noise
@@ -39,16 +40,6 @@ def check_clip(clean, skeleton, ndim: int = 3) -> np.ndarray:
     return x
 
 
-def rotation_y(angle) -> np.ndarray:
-    """(..., 3, 3) rotation matrices about the vertical (Y) axis by ``angle`` radians."""
-    angle = np.asarray(angle, dtype=np.float64)
-    c, s = np.cos(angle), np.sin(angle)
-    zero, one = np.zeros_like(c), np.ones_like(c)
-    return np.stack(
-        [np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1), np.stack([-s, zero, c], -1)], -2
-    )
-
-
 def rotate_y(x: np.ndarray, angle) -> np.ndarray:
     """Rotate (..., T, J, 3) motion about the vertical axis through the root.
 
@@ -57,7 +48,7 @@ def rotate_y(x: np.ndarray, angle) -> np.ndarray:
     ``angle`` is a scalar or one angle per leading batch entry.
     """
     x = np.asarray(x, dtype=np.float64)
-    rot = rotation_y(angle)  # (..., 3, 3)
+    rot = axis_rotation("Y", angle, degrees=False)  # (..., 3, 3)
     lead = x.shape[:-3]
     flat = x.reshape(lead + (-1, 3))  # (..., T*J, 3)
     if rot.ndim == 2:
