@@ -4,7 +4,7 @@
                                  [--json OUT.json]
 
 For every frame rate and method: this process publishes a looping capture (the CMU-style
-sample of :mod:`mocapbench.datasets.bvh_samples`, 31 joints, written at that rate, with the
+sample of :mod:`mocapbench.testing.bvh_samples`, 31 joints, written at that rate, with the
 ``paper`` noise) and receives the cleaned stream on a third inlet; a child process (``--serve``)
 runs the stream loop of ``mocapbench stream`` (:func:`mocapbench.live.run_stream`) on it.
 Latency per frame = arrival at the third inlet minus the time the frame was due at the source
@@ -32,7 +32,7 @@ import numpy as np
 
 from mocapbench import live
 from mocapbench.cli.replay import load_frames
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.methods import create_method
 
 

@@ -32,7 +32,7 @@ import pytest
 
 from mocapbench.config import data_dir
 from mocapbench.datasets import bvh as ours
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 
 #: Shared clips used (a spread of lengths); the suite skips them without MOCAPBENCH_DATA.
 SHARED = ["dataset-1_walk_normal_002", "dataset-1_bow_active_001", "dataset-1_run_normal_001",

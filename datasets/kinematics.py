@@ -162,7 +162,8 @@ def matrix_to_euler(R, order: str) -> np.ndarray:
     return np.rad2deg(np.stack([a, b, c], axis=-1))
 
 
-def _check_tree(parents) -> np.ndarray:
+def check_tree(parents) -> np.ndarray:
+    """``parents`` as an int64 (J,) array, checked: every parent comes before its child."""
     parents = np.asarray(parents, dtype=np.int64).reshape(-1)
     idx = np.arange(parents.size)
     if np.any((parents >= 0) & (parents >= idx)):
@@ -208,7 +209,7 @@ def forward_kinematics(parents, local_rotations, local_translations, return_rota
     world rotations (T, J, 3, 3) come back too. A loop over joints (and over blocks of
     :data:`FK_BLOCK` frames, to stay in cache); every step is vectorized over frames.
     """
-    parents = _check_tree(parents)
+    parents = check_tree(parents)
     R = np.asarray(local_rotations, dtype=np.float64)
     t = np.asarray(local_translations, dtype=np.float64)
     J = parents.size
@@ -225,26 +226,3 @@ def forward_kinematics(parents, local_rotations, local_translations, return_rota
         if rot is not None:
             rot[s0:s1] = W[..., :3].transpose(1, 0, 2, 3)
     return (pos, rot) if return_rotations else pos
-
-
-def forward_kinematics_reference(parents, local_rotations, local_translations, return_rotations: bool = False):
-    """The same as :func:`forward_kinematics`, as a plain float64 loop over frames and joints
-    (slow; the reference the vectorized version is tested against)."""
-    parents = _check_tree(parents)
-    R = np.asarray(local_rotations, dtype=np.float64)
-    t = np.asarray(local_translations, dtype=np.float64)
-    T, J = R.shape[:2]
-    pos = np.zeros((T, J, 3))
-    glob = np.zeros((T, J, 3, 3))
-    for f in range(T):
-        for j in range(J):
-            p = parents[j]
-            if p < 0:
-                glob[f, j] = R[f, j]
-                pos[f, j] = t[f, j]
-            else:
-                for a in range(3):
-                    pos[f, j, a] = pos[f, p, a] + sum(glob[f, p, a, b] * t[f, j, b] for b in range(3))
-                    for c in range(3):
-                        glob[f, j, a, c] = sum(glob[f, p, a, b] * R[f, j, b, c] for b in range(3))
-    return (pos, glob) if return_rotations else pos

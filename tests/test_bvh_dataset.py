@@ -15,7 +15,7 @@ from mocapbench.datasets.bvh_dataset import (
     detect_scale,
     reference_joint,
 )
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.datasets.registry import DATASETS, load_dataset
 from mocapbench.datasets.representation import root_trajectory, to_world
 from mocapbench.errors import InputError, MocapbenchError

@@ -6,7 +6,7 @@ import pytest
 
 from mocapbench.datasets import bvh
 from mocapbench.datasets.bvh import BVHError
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.datasets.kinematics import axis_rotation
 from mocapbench.errors import InputError
 

@@ -9,7 +9,7 @@ import pytest
 
 from mocapbench.cli import build_parser, main
 from mocapbench.cli._common import MAX_SEEDS, count, seed_type
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.errors import MocapbenchError
 
 

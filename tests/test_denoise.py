@@ -13,9 +13,9 @@ from mocapbench import io as outio
 from mocapbench.cli import build_parser, main
 from mocapbench.datasets import bvh
 from mocapbench.datasets.bvh_dataset import body_joints
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.errors import InputError, MocapbenchError
-from mocapbench.noisy_bvh import make_noisy, with_position_channels
+from mocapbench.testing.noisy_bvh import make_noisy, with_position_channels
 from mocapbench.viewer import extract_data, load_clip, sidecar_path, write_viewer
 
 SHARED_CLIP = "walk_normal_001"  # 195 frames at 30 fps

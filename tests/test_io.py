@@ -9,7 +9,7 @@ import pytest
 from mocapbench import io as outio
 from mocapbench.cli import main
 from mocapbench.datasets import bvh
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.errors import MocapbenchError
 
 needs_posix_perms = pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0,

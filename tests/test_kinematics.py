@@ -6,14 +6,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mocapbench.datasets import bvh
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.datasets.kinematics import (
     axis_rotation,
     euler_to_matrix,
     forward_kinematics,
-    forward_kinematics_reference,
     matrix_to_euler,
 )
+from mocapbench.testing.kinematics import forward_kinematics_reference
 
 TAIT_BRYAN = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
 PROPER = ["XYX", "XZX", "YXY", "YZY", "ZXZ", "ZYZ"]

@@ -15,7 +15,7 @@ import pytest
 from mocapbench import live
 from mocapbench.cli import main
 from mocapbench.datasets import bvh as bvhfile
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.datasets.representation import to_world
 from mocapbench.errors import MocapbenchError, ParameterError
 from mocapbench.methods import create_method

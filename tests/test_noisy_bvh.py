@@ -1,4 +1,4 @@
-"""Noise written into BVH files (mocapbench.noisy_bvh): exact for files with position
+"""Noise written into BVH files (mocapbench.testing.noisy_bvh): exact for files with position
 channels, IK (lossy) for 3-channel files."""
 
 import numpy as np
@@ -6,11 +6,11 @@ import pytest
 
 from mocapbench.datasets import bvh
 from mocapbench.datasets.bvh_dataset import body_joints
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.datasets.representation import to_representation, to_world
 from mocapbench.errors import InputError
 from mocapbench.noise import create_noise
-from mocapbench.noisy_bvh import make_noisy, with_position_channels, world_to_translations, write_noisy
+from mocapbench.testing.noisy_bvh import make_noisy, with_position_channels, world_to_translations, write_noisy
 
 CM = 0.01
 

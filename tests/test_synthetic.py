@@ -214,7 +214,7 @@ def test_pose_is_the_one_forward_kinematics():
     # pose() is kinematics.forward_kinematics with the root's rotation applied and the root at
     # the origin: a hand-worked bone (a child one unit along +Y, its parent turned 90 degrees
     # about Z) and the general case against the plain reference loop.
-    from mocapbench.datasets.kinematics import forward_kinematics_reference
+    from mocapbench.testing.kinematics import forward_kinematics_reference
 
     rng = np.random.default_rng(5)
     local = euler(rng.normal(0, 0.6, (4, SKELETON.n_joints, 3)))

@@ -8,7 +8,7 @@ import pytest
 
 import mocapbench as mb
 from mocapbench.datasets import bvh
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.errors import MocapbenchError
 
 VERBS = ["corrupt", "create_method", "evaluate", "load_bvh", "save_bvh", "score"]

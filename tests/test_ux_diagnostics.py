@@ -9,7 +9,7 @@ import pytest
 from mocapbench import diagnostics as dg
 from mocapbench import diagnostics_report as rp
 from mocapbench.cli import main
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 
 PARENTS = np.array([-1, 0, 1])
 NAMES = ["Hips", "Spine", "Head"]

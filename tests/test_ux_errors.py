@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mocapbench.cli import main
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.errors import MocapbenchError, ParameterError
 from mocapbench.hints import joint_difference
 from mocapbench.methods import create_method

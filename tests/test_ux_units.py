@@ -8,7 +8,7 @@ import pytest
 
 from mocapbench.cli import main
 from mocapbench.datasets import bvh
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.errors import MocapbenchError
 from mocapbench.units import body_size_m, check_units, parse_units
 

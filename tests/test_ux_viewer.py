@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.viewer import build_html, load_clip
 
 NODE = shutil.which("node")

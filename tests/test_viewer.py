@@ -8,7 +8,7 @@ import pytest
 
 from mocapbench.cli import build_parser, main
 from mocapbench.datasets import bvh
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.errors import InputError, MocapbenchError
 from mocapbench.viewer import (
     build_html, decode_missing, decode_positions, extract_data, load_clip, sidecar_path, write_viewer,

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mocapbench.datasets import bvh
-from mocapbench.datasets.bvh_samples import cmu_style_bvh
+from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.viewer import write_viewer
 
 CHROMIUM = "/usr/bin/chromium"

@@ -21,7 +21,7 @@ the result back as a BVH with the file's own skeleton and channel layout:
      through its ancestors' transforms. Loading the file gives the noisy world positions
      back to the precision of the text (10 significant digits; measured below 1e-6 file units).
    * *lossy*, otherwise (3 rotation channels per joint, as in CMU files): rotations solved
-     by the bone-length-constrained IK of :func:`mocapbench.denoise.positions_to_bvh` from
+     by the bone-length-constrained IK of :func:`mocapbench.retarget.positions_to_bvh` from
      the observed noisy positions, the twist taken from the clean file. Fixed bones cannot
      hold the noise that changes bone lengths, and a joint cannot leave its parent to sit at
      the origin, so zeroed joints are not in the file (the IK treats them as unobserved) and
@@ -42,6 +42,9 @@ from mocapbench.datasets.bvh_dataset import body_joints, clip_from_bvh, detect_s
 from mocapbench.datasets.representation import to_world
 from mocapbench.datasets.skeleton import Clip
 from mocapbench.errors import InputError
+from mocapbench.missing import fill_root
+from mocapbench.noise import corrupt, create_noise
+from mocapbench.retarget import positions_to_bvh
 
 __all__ = ["NoisyCapture", "make_noisy", "write_noisy", "world_to_translations", "with_position_channels"]
 
@@ -147,8 +150,6 @@ def make_noisy(clean_bvh, noise: Union[str, Any] = "paper", seed: int = 0, units
     (``name``, default the file's stem) make the draw reproducible. ``units``: the file's
     units (None: detected from the body's size, as the data sets do).
     """
-    from mocapbench.noise import corrupt, create_noise
-
     b = _load(clean_bvh)
     if b.n_frames == 0:
         raise InputError("the file has no frames to corrupt", path=str(b.path))
@@ -177,8 +178,6 @@ def make_noisy(clean_bvh, noise: Union[str, Any] = "paper", seed: int = 0, units
         exact = True
         keep = np.ones_like(zeroed)
     else:
-        from mocapbench.denoise import fill_root, positions_to_bvh
-
         seen = ~zeroed
         target = fill_root(world, seen[:, 0])
         out, _ = positions_to_bvh(b, target, clip.skeleton, offsets, scale, mask=seen)
