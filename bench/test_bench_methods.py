@@ -29,8 +29,7 @@ def data():
 def _method(name):
     factory = METHODS.get(name)
     cls = getattr(factory, "func", factory)
-    params = cls.conformance_params() if hasattr(cls, "conformance_params") else {}
-    return create_method(name, **params)
+    return create_method(name, **cls.conformance_params())
 
 
 CHAINS = ["kalman+ik", "butterworth+ik"]
