@@ -64,6 +64,11 @@ def test_results_schema(first_run):
     ref = [r for r in recs if r["label"] == REF][0]
     assert ref["params"] == {"cutoff": 6.0} and ref["tuned"] == {}  # the reference is never tuned
     assert {r["protocol"] for r in recs} == {"blind"} and {r["fit_noise"] for r in recs} == {"train-mix"}
+    # The frames/s column comes from a timing pass of its own, one row at a time.
+    timed = first_run["timing"]["rows"]["synthetic"]
+    assert set(timed) == {"identity", "linear-fill", REF} and all(v > 0 for v in timed.values())
+    assert "median of 3 passes after a warm-up" in first_run["timing"]["how"]
+    assert first_run["timing"]["how"] in tables.markdown(first_run)
 
 
 def test_results_round_trip_as_json_lines(first_run, tmp_path):

@@ -96,6 +96,12 @@ class Config(BaseModel):
     dataset_options: Dict[str, Dict[str, Any]] = Field(default_factory=dict)
     plot_frames: List[float] = Field(default_factory=lambda: [0.25, 0.5, 0.75])  # fractions of the clip
     plot_methods: List[str] = Field(default_factory=list)  # default: the best three by the headline
+    # The frames/s column: a timing pass of its own after scoring, one process, nothing else of
+    # this run on the cores; each row's blind fit on the test clips of ``timing_condition``.
+    timing: bool = True
+    timing_condition: str = "paper"
+    timing_repeats: int = Field(3, ge=1, le=50)
+    timing_frames: int = Field(5000, ge=1, le=10_000_000)  # test frames timed per row (whole clips)
     # Table columns, in order; metrics not named here follow in registry order.
     columns: List[str] = Field(default_factory=lambda: ["wmpjpe", "mpjpe", "drift_max", "mse", "ble", "grad",
                                                         "accel", "lag", "peak_speed"])
@@ -395,6 +401,7 @@ def run(config: Config, cache_root: str, executor: str = "process", workers: Opt
     if missing:
         raise MocapbenchError(f"{len(missing)} cells did not complete (first: {missing[0]['method']})")
     records.sort(key=record_order(config))
+    timing = timing_pass(config, records, cache, progress=progress) if config.timing else {}
     return {
         "schema": SCHEMA,
         "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
@@ -402,8 +409,57 @@ def run(config: Config, cache_root: str, executor: str = "process", workers: Opt
         "versions": package_versions(),
         "config": config.model_dump(mode="json"),
         "records": records,
+        "timing": timing,
         "run": {"fits": len(fits), "fits_run": len(todo_fits), "cells": len(cells), "cells_run": len(todo_cells)},
     }
+
+
+def timing_pass(config: Config, records: List[Dict[str, Any]], cache: Cache, progress: bool = False
+                ) -> Dict[str, Any]:
+    """Each row's denoising throughput, measured on its own: after all scoring, in this one
+    process, one row at a time. The row's blind fit (from the cache) denoises whole test clips
+    of ``timing_condition`` (up to ``timing_frames`` frames): one warm-up pass, then the median
+    of ``timing_repeats`` timed passes. Returns ``{"how": ..., "rows": {dataset: {label: fps}}}``."""
+    from mocapbench.evaluation import get_dataset
+    from mocapbench.noise import corrupt
+
+    rows: Dict[str, Dict[str, float]] = {}
+    chosen = {}
+    for r in records:
+        if r["protocol"] == "blind" and r["seed"] == 0:
+            chosen.setdefault((r["dataset"], r["label"]), r)
+    for (dataset, label), r in _progress(chosen.items(), progress, "time"):
+        clips, frames = [], 0
+        for clip in get_dataset(dataset, config.dataset_options.get(dataset, {})).clips("test", limit=config.limit):
+            if frames >= config.timing_frames:
+                break
+            clips.append((clip, corrupt(clip, config.timing_condition, 0)))
+            frames += clip.n_frames
+        if not clips or not cache.has_object("fits", r["fit_key"]):
+            continue
+        model = cache.get_object("fits", r["fit_key"])
+
+        def one_pass() -> float:
+            start = time.perf_counter()
+            for clip, sample in clips:
+                model.denoise(sample.noisy, sample.mask, clip.skeleton, clip.fps)
+            return time.perf_counter() - start
+
+        one_pass()  # warm-up: caches, lazy imports, thread pools
+        seconds = sorted(one_pass() for _ in range(config.timing_repeats))[config.timing_repeats // 2]
+        rows.setdefault(dataset, {})[label] = frames / seconds if seconds > 0 else float("inf")
+    how = (f"median of {config.timing_repeats} passes after a warm-up, one process after all scoring, on up to "
+           f"{config.timing_frames} test frames under {config.timing_condition} noise")
+    return {"how": how, "rows": rows}
+
+
+def _progress(items, progress: bool, desc: str):
+    items = list(items)
+    if not progress:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, unit="row")
 
 
 def record_order(config: Config):

@@ -186,6 +186,11 @@ def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Opti
     ref = cfg.get("reference") or {}
     reference = label_of(ref.get("method"), ref.get("params")) if ref.get("method") else None
     rows = summarize(results["records"], columns=cfg.get("columns"))
+    timed = (results.get("timing") or {}).get("rows") or {}
+    for r in rows:  # the timing pass's figure, where there is one, replaces the one taken while scoring
+        fps = timed.get(r["dataset"], {}).get(r["method"])
+        if fps is not None:
+            r["fps"] = fps
     causal = {r["method"]: r["causal"] for r in rows}
     heads = headline(results["records"], metric, reference, causal) if reference else []
     unit = metric_info(metric).get("unit", "")
@@ -259,8 +264,10 @@ def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Opti
             "Each cell is the mean over test clips and noise seeds with the half-width of a 95% bootstrap "
             "interval (clips and seeds resampled). The best mean per column is in bold; values equal within "
             "rounding are a tie and not bolded. `causal` methods use no future frames and could run live. "
-            "frames/s is the median denoising throughput measured while scoring (see the README's benchmark "
-            "section for the dedicated speed measurements).", "", "Metrics:", ""]
+            + (f"frames/s: each row's denoising throughput on this machine, {results['timing']['how']}."
+               if timed else "frames/s: the median denoising throughput measured while scoring, with other "
+               "workers sharing the cores (no timing pass in this run).")
+            + " See the README's benchmark section for the dedicated speed measurements.", "", "Metrics:", ""]
     names = list(rows[0]["stats"]) if rows else []
     out += metric_legend(names) + [""]
     groups: "OrderedDict[Tuple[str, str, str], List[dict]]" = OrderedDict()
