@@ -9,10 +9,14 @@ by all joints, that adapts to the signal it sees.
 
 Beyond the paper, so that one network serves every joint of every clip:
 
-- each window of a channel is centred on the mean of its observed values (the training mean
-  of the coordinate when none is observed) and divided by a per-coordinate scale (how far a
-  coordinate strays from its window mean in the training clips); the output is a residual
-  added to the centred input and mapped back to metres;
+- each window of a channel is centred on the mean of its observed values and divided by a
+  per-coordinate scale (how far a coordinate strays from its window mean in the training
+  clips); the output is a residual added to the centred input and mapped back to metres. A
+  window with no observed value of a channel is centred on the channel's last observation
+  at or before the frame the window serves (offline: before, else after), so a long gap holds
+  the last known position rather than falling back to the training mean (which it takes only
+  when the clip has no such observation, and which a training window, drawn without its
+  clip around it, always takes);
 - unobserved values (mask False) enter as the centre, and their flags as extra inputs.
 
 Two kinds of window. ``causal``: the window ends at the current frame and the network
@@ -70,11 +74,13 @@ class SmoothNet(nn.Module):
         self.mean.copy_(torch.as_tensor(mean, dtype=self.mean.dtype))
         self.std.copy_(torch.as_tensor(scale, dtype=self.std.dtype))
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor, h: Optional[torch.Tensor] = None
-                ) -> Tuple[torch.Tensor, None, None]:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, h: Optional[torch.Tensor] = None,
+                fallback: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, None, None]:
         """x (B, window, J, 3) metres, mask (B, window, J) bool -> (estimate (B, out_frames,
         J, 3) of the window's last ``out_frames`` frames, None, None); ``h`` is accepted, and
-        ignored, so that the GRU's training loop drives this network unchanged."""
+        ignored, so that the GRU's training loop drives this network unchanged. ``fallback``
+        (B, J, 3): the centre of a channel with no observed value in its window (default:
+        the training mean)."""
         b, t, j, _ = x.shape
         if t != self.window:
             raise ValueError(f"SmoothNet takes {self.window}-frame windows, got {t}")
@@ -82,7 +88,9 @@ class SmoothNet(nn.Module):
         weight = observed.to(x.dtype)
         x0 = torch.where(observed, x, torch.zeros((), dtype=x.dtype, device=x.device))
         count = weight.sum(dim=1)  # (B, J, 3)
-        centre = torch.where(count > 0, x0.sum(dim=1) / count.clamp(min=1.0), self.mean.reshape(j, 3))
+        if fallback is None:
+            fallback = self.mean.reshape(j, 3).expand(b, j, 3)
+        centre = torch.where(count > 0, x0.sum(dim=1) / count.clamp(min=1.0), fallback)
         std = self.std.reshape(j, 3)
         z = torch.where(observed, (x0 - centre.unsqueeze(1)) / std, torch.zeros((), dtype=x.dtype, device=x.device))
         z = z.permute(0, 2, 3, 1).reshape(b * j * 3, t)  # one row per channel, time along it
@@ -102,7 +110,11 @@ class SmoothNet(nn.Module):
         n = xp.shape[1] - w + 1  # window positions
         xw = xp.unfold(1, w, 1).permute(0, 1, 4, 2, 3).reshape(b * n, w, j, 3)
         mw = mp.unfold(1, w, 1).permute(0, 1, 3, 2).reshape(b * n, w, j)
-        est = torch.cat([self(xw[i:i + CHUNK], mw[i:i + CHUNK])[0] for i in range(0, b * n, CHUNK)])
+        # the frame each window serves: its last (causal) or its centre (offline), in the clip
+        served = torch.clamp(torch.arange(n, device=x.device) + (0 if self.causal else w // 2 - (w - 1)), 0, t - 1)
+        fw = self._held(x, mask)[:, served].reshape(b * n, j, 3)
+        est = torch.cat([self(xw[i:i + CHUNK], mw[i:i + CHUNK], fallback=fw[i:i + CHUNK])[0]
+                         for i in range(0, b * n, CHUNK)])
         if self.causal:
             return est.reshape(b, t, j, 3)
         # Offline: window i estimates padded frames i .. i+w-1; each clip frame has w estimates.
@@ -111,3 +123,15 @@ class SmoothNet(nn.Module):
         sums = torch.zeros((b, n + w - 1, j * 3), dtype=est.dtype, device=est.device)
         sums.index_add_(1, target, est.reshape(b, n * w, j * 3))
         return (sums[:, w - 1:w - 1 + t] / w).reshape(b, t, j, 3)
+
+    def _held(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """(B, T, J, 3): at each frame, each joint's last observed value at or before it (offline,
+        failing that, its first one after); the training mean where there is none."""
+        b, t, j, _ = x.shape
+        idx = torch.arange(t, device=x.device).view(1, t, 1).expand(b, t, j)
+        src = torch.where(mask, idx, torch.full_like(idx, -1)).cummax(dim=1).values
+        if not self.causal:
+            after = torch.where(mask, idx, torch.full_like(idx, t)).flip(1).cummin(dim=1).values.flip(1)
+            src = torch.where(src >= 0, src, torch.where(after < t, after, torch.full_like(after, -1)))
+        held = torch.gather(x, 1, src.clamp(min=0).unsqueeze(-1).expand(b, t, j, 3))
+        return torch.where((src >= 0).unsqueeze(-1), held, self.mean.reshape(j, 3))

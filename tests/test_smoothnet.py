@@ -114,6 +114,12 @@ def test_causal_unobserved_frame_is_the_mean_of_its_observed_window():
         out = identity_net(4, causal=True).whole_clip(x, mask)
     assert torch.allclose(out[0, 5, 0], torch.full((3,), 3.0))
     assert torch.allclose(out[0, 5, 1], torch.full((3,), 5.0))  # joint 1 was observed
+    # a gap longer than the window holds the joint's last observation (frame 3: 3.0)
+    gap = mask.clone()
+    gap[0, 4:11, 1] = False
+    with torch.no_grad():
+        held = identity_net(4, causal=True).whole_clip(x, gap)
+    assert torch.allclose(held[0, 8:11, 1], torch.full((3, 3), 3.0))
     # at frame 0 the window is four copies of frame 0; unobserved there, the training mean
     mask[0, 0, 1] = False
     with torch.no_grad():
@@ -126,11 +132,20 @@ def test_offline_frames_average_every_window_that_covers_them():
     rng = np.random.default_rng(3)
     x = rng.normal(size=(1, n, 2, 3)).astype(np.float32)
     mask = rng.random((1, n, 2)) > 0.3
+    mask[0, :7, 1] = False  # joint 1 unseen for more than a window: held from its first observation
+    mask[0, 7, 1] = True
     with torch.no_grad():
         out = identity_net(w, causal=False).whole_clip(torch.from_numpy(x), torch.from_numpy(mask)).numpy()
     # reference, one frame and one window at a time: the edge-padded clip, each window's
-    # estimate of an unobserved value is its window's observed mean (training mean if none)
+    # estimate of an unobserved value is its window's observed mean; with none observed, the
+    # joint's last observation at or before the window's centre (else the first after it)
     mean = (np.arange(6) + 100.0).reshape(2, 3)
+
+    def held(frame, j):
+        before = [k for k in range(frame + 1) if mask[0, k, j]]
+        after = [k for k in range(frame, n) if mask[0, k, j]]
+        return x[0, before[-1], j] if before else (x[0, after[0], j] if after else mean[j])
+
     idx = np.clip(np.arange(-(w - 1), n + w - 1), 0, n - 1)
     xp, mp = x[0, idx], mask[0, idx]
     want = np.zeros((n, 2, 3))
@@ -144,7 +159,7 @@ def test_offline_frames_average_every_window_that_covers_them():
                 elif m[:, j].any():
                     want[f, j] += win[m[:, j], j].mean(axis=0)
                 else:
-                    want[f, j] += mean[j]
+                    want[f, j] += held(min(max(start + w // 2 - (w - 1), 0), n - 1), j)
         want[f] /= w
     np.testing.assert_allclose(out[0], want, rtol=1e-5, atol=1e-5)
 
