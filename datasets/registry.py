@@ -8,6 +8,9 @@ there are three or more. Test clips are never used for training or tuning.
 
 from __future__ import annotations
 
+import importlib
+import os
+import pkgutil
 import zlib
 from typing import Dict, List, Optional, Sequence
 
@@ -96,20 +99,13 @@ def register_dataset(name: str):
 
 def load_dataset(name: str, **options) -> Dataset:
     """A data set by registered name, or a directory of BVH files given as a path."""
-    import os
-
     if name not in DATASETS and os.path.isdir(name):
         return DATASETS.get("bvh-dir")(path=name, **options)
     return DATASETS.get(name)(**options)
 
 
 def _load_builtins() -> None:
-    import importlib
-    import pkgutil
-
-    from . import __path__ as pkg_path
-
-    for info in pkgutil.iter_modules(pkg_path):
+    for info in pkgutil.iter_modules(importlib.import_module(__package__).__path__):
         if not info.name.startswith("_") and info.name not in ("registry", "skeleton", "representation"):
             importlib.import_module(f"mocapbench.datasets.{info.name}")
 

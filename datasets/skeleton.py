@@ -16,6 +16,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from .representation import to_world
+
 
 @dataclass(frozen=True, eq=False)
 class Skeleton:
@@ -131,8 +133,6 @@ class Clip:
         return self.positions.shape[0]
 
     def world(self) -> np.ndarray:
-        from .representation import to_world
-
         return to_world(self.positions, self.skeleton.root, self.origin)
 
 

@@ -212,7 +212,7 @@ def check_method(method) -> List[str]:
 
 def _as_pytest(check: Callable) -> Callable:
     """``check`` with "does not apply" reported as a pytest skip with its reason."""
-    import pytest
+    import pytest  # a test-time dependency: the checks themselves run without it
 
     @functools.wraps(check)
     def run(method):
@@ -227,7 +227,7 @@ def _as_pytest(check: Callable) -> Callable:
 def parametrize_with_checks(methods: Optional[Iterable[str | Method]] = None):
     """A ``pytest.mark.parametrize`` over (method, check) pairs; by default over every method
     in the registry (built-ins and plugins), so a new method gets every check unlisted."""
-    import pytest
+    import pytest  # a test-time dependency: the checks themselves run without it
 
     methods = list_methods() if methods is None else list(methods)
     cases, ids = [], []

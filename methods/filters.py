@@ -67,7 +67,7 @@ from scipy import ndimage, signal
 from mocapbench.errors import InputError
 
 from ._gapfill import crop_edges, fill_gaps, fill_hold, fill_smooth, fill_track, pad_edges, rest_pose
-from ._robust import detect_outliers
+from ._robust import CausalDetector, detect_outliers
 from .base import Method, register_method
 
 #: The design cutoff is clamped to this fraction of the Nyquist frequency.
@@ -469,8 +469,6 @@ class _CausalStream:
     equals row t of the method's ``denoise`` on the frames stepped so far."""
 
     def __init__(self, method, skeleton, fps: float, recursion):
-        from ._robust import CausalDetector
-
         self.skeleton, self.J, self.root = skeleton, skeleton.n_joints, int(skeleton.root)
         self.detector = CausalDetector(skeleton, fps) if method.reject_outliers else None
         cutoff = float(method.fill_cutoff) if method.fill == "track" else 0.0

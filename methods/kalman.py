@@ -39,6 +39,7 @@ import numpy as np
 from mocapbench.errors import InputError, MocapbenchError
 
 from . import _kalman_core as core
+from ._robust import CausalDetector, detect_outliers
 from .base import Method, register_method
 
 #: q before any fit: about the median joint of the Bandai-Namco training clips (torso joints
@@ -66,15 +67,6 @@ def _gate(value) -> Optional[float]:
 def _outlier_noise(value) -> Optional[float]:
     """The core's outlier noise: None (flagged samples treated as missing) for ``"drop"``."""
     return None if value == "drop" else value
-
-
-def _robust_detector():
-    """The shared outlier detector, or None where this installation lacks it."""
-    try:
-        from ._robust import detect_outliers
-    except ImportError:  # pragma: no cover - the module ships with the package
-        return None
-    return detect_outliers
 
 
 def _check_params(model, process_noise, measurement_noise, gate, outlier_noise, robust) -> None:
@@ -116,13 +108,10 @@ def estimate(noisy: np.ndarray, mask: np.ndarray, roots: np.ndarray, fps: float,
 
 
 def flag_outliers(noisy, mask, skeleton, fps, causal: bool) -> Optional[np.ndarray]:
-    """(T, J) observed entries the shared detector distrusts, or None without it."""
-    detect = _robust_detector()
-    if detect is None:
-        return None
+    """(T, J) observed entries the shared detector distrusts."""
     mask = np.asarray(mask, bool)
     noisy = np.where(mask[..., None], noisy, 0.0)  # what unobserved entries hold never matters
-    return mask & ~np.asarray(detect(noisy, mask, skeleton, fps, causal=causal), bool)
+    return mask & ~np.asarray(detect_outliers(noisy, mask, skeleton, fps, causal=causal), bool)
 
 
 class _Kalman(Method):
@@ -227,9 +216,7 @@ class _KalmanStream:
         self.root, self.J = int(skeleton.root), skeleton.n_joints
         params = {k: method.resolved(k) for k in SEARCH_SPACE}
         self.detector = None
-        if params["robust"] and _robust_detector() is not None:
-            from ._robust import CausalDetector
-
+        if params["robust"]:
             self.detector = CausalDetector(skeleton, fps)
         self.filter = core.FilterStepper(method.model, fps, method._q(self.J), float(params["measurement_noise"]),
                                          self.J, _gate(params["gate"]), _outlier_noise(params["outlier_noise"]))

@@ -28,6 +28,7 @@ from mocapbench.datasets.bvh_dataset import clip_from_bvh, units_to_scale
 from mocapbench.datasets.representation import to_world
 from mocapbench.datasets.skeleton import Clip
 from mocapbench.errors import MocapbenchError
+from mocapbench.retarget import positions_to_bvh
 
 PathLike = Union[str, os.PathLike]
 
@@ -52,8 +53,6 @@ def save_bvh(clip: Clip, path: PathLike, positions: Optional[np.ndarray] = None,
     bone-length-constrained IK (as ``mocapbench denoise`` writes). The file is written through
     a temporary file and a rename; an existing ``path`` is replaced only with ``overwrite``.
     Returns the path written."""
-    from mocapbench.retarget import positions_to_bvh
-
     source = getattr(clip, "bvh", None)
     if source is None:
         raise MocapbenchError(f"clip {clip.name!r} was not read from a BVH file (use load_bvh); "

@@ -23,10 +23,12 @@ is removed, and counts as a miss, so it is computed again. Writes are atomic
 from __future__ import annotations
 
 import hashlib
+import importlib
 import inspect
 import json
 import os
 import sys
+import types
 import warnings
 from pathlib import Path
 from typing import Any, Dict, Iterable, Optional, Tuple
@@ -51,8 +53,6 @@ def _file_digest(path: str) -> str:
 
 def source_fingerprint(modules: Iterable[str]) -> str:
     """Digest of the named modules' source files (imported if needed)."""
-    import importlib
-
     parts = []
     for name in sorted(set(modules)):
         mod = sys.modules.get(name) or importlib.import_module(name)
@@ -63,9 +63,6 @@ def source_fingerprint(modules: Iterable[str]) -> str:
 def module_closure(names: Iterable[str]) -> list:
     """The named modules and every mocapbench module they use, found through their globals
     (imported modules, and functions or classes defined in another mocapbench module)."""
-    import importlib
-    import types
-
     seen, todo = set(), list(names)
     while todo:
         name = todo.pop()

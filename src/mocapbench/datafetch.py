@@ -25,6 +25,8 @@ import urllib.request
 from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any, Dict, List, Optional, Tuple
 
+from tqdm.auto import tqdm
+
 from mocapbench.errors import MocapbenchError
 from mocapbench.io import OutputError, ensure_dir
 
@@ -215,8 +217,6 @@ def fetch(name: str, dest: Path, catalog=None, base_url: Optional[str] = None, p
           echo=print) -> List[Path]:
     """Download every missing or damaged file of ``name`` into ``dest/<target>``; verify all.
     Every path stays inside ``dest`` (see :func:`confined`)."""
-    from tqdm.auto import tqdm
-
     e = entry(name, catalog)
     base = _base_url(base_url or e["base_url"])
     root, files = _files(e, dest)

@@ -87,7 +87,7 @@ def joint_plots_png(before: np.ndarray, after: np.ndarray, fps: float, names: Se
                     order: Optional[Sequence[int]] = None) -> List[bytes]:
     """One PNG per joint (in ``order``, default all): its x, y and z (metres) over time, input
     in grey, output in blue. One figure is drawn once and its lines updated per joint."""
-    import matplotlib
+    import matplotlib  # lazy: slow to import, and only a report with plots needs it
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt

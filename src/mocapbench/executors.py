@@ -11,18 +11,23 @@ living on as an orphan.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import as_completed as futures_completed
 from typing import Any, Callable, Iterable, List, Optional
+
+from tqdm.auto import tqdm
+
+from mocapbench.errors import MocapbenchError
 
 #: Seconds between a worker's checks that its parent process is still there.
 WATCH_INTERVAL = 0.25
 
 
 def _bar(total: int, desc: str, progress: bool):
-    from tqdm.auto import tqdm
-
     return tqdm(total=total, desc=desc, disable=not progress or total == 0, unit="job", leave=False)
 
 
@@ -62,9 +67,6 @@ class ProcessExecutor(SerialExecutor):
         self.pool = None
 
     def __enter__(self):
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
         # spawn: workers never inherit a parent's torch or BLAS thread state
         self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
                                         initializer=_watch_parent, initargs=(os.getpid(),))
@@ -75,13 +77,11 @@ class ProcessExecutor(SerialExecutor):
         return False
 
     def map_progress(self, fn, jobs, desc="", progress=True):
-        from concurrent.futures import as_completed
-
         if not jobs:
             return []
         futures = [self.pool.submit(fn, job) for job in jobs]
         with _bar(len(jobs), desc, progress) as bar:
-            for fut in as_completed(futures):
+            for fut in futures_completed(futures):
                 fut.result()  # re-raise a worker's error here
                 bar.update()
         return [f.result() for f in futures]
@@ -96,7 +96,7 @@ class DaskExecutor(SerialExecutor):
         self.client = self.cluster = None
 
     def __enter__(self):
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client, LocalCluster  # the optional `distributed` extra
 
         if self.scheduler:
             self.client = Client(self.scheduler)
@@ -132,12 +132,8 @@ def make_executor(kind: str = "process", workers: Optional[int] = None, schedule
         return ProcessExecutor(workers)
     if kind == "dask":
         try:
-            import dask.distributed  # noqa: F401
+            import dask.distributed  # noqa: F401 - the optional `distributed` extra
         except ImportError:
-            from mocapbench.errors import MocapbenchError
-
             raise MocapbenchError("the dask executor needs `pip install mocapbench[distributed]`") from None
         return DaskExecutor(workers, scheduler)
-    from mocapbench.errors import MocapbenchError
-
     raise MocapbenchError(f"unknown executor {kind!r}; use serial, process or dask")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import fnmatch
+import warnings
 from importlib import metadata
 from typing import Any, Callable, Dict, Generic, Iterable, List, Optional, TypeVar
 
@@ -60,8 +61,6 @@ class Registry(Generic[T]):
                 try:
                     ep.load()  # importing the module registers its entries
                 except Exception as exc:  # a broken plugin must not break the suite
-                    import warnings
-
                     warnings.warn(f"could not load {self.kind} plugin {ep.name!r} ({ep.value}): {exc}")
 
     # -- lookup -----------------------------------------------------------

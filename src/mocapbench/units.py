@@ -10,7 +10,9 @@ from typing import Any, Dict, Optional, Union
 
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.bvh_dataset import _body_size, detect_scale, reference_joint, units_to_scale
+from mocapbench.datasets.registry import DATASETS
 from mocapbench.errors import MocapbenchError
+from mocapbench.evaluation import get_dataset
 
 #: Body sizes (metres) accepted without comment: a small child to a tall adult with arms up.
 PLAUSIBLE = (0.5, 3.0)
@@ -59,9 +61,6 @@ def dataset_options(units, *datasets: Optional[str]) -> Optional[Dict[str, Any]]
     given must then be a folder of BVH files (a registered one knows its units); the unit is
     checked on each with :func:`check_units` (a wrong unit name is refused, a doubtful number
     warned about)."""
-    from mocapbench.datasets.registry import DATASETS
-    from mocapbench.evaluation import get_dataset
-
     if units is None:
         return None
     units = parse_units(units)

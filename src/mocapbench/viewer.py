@@ -55,6 +55,8 @@ import numpy as np
 
 from mocapbench import io as outio
 from mocapbench.arrays import load_npy
+from mocapbench.datasets import bvh as bvhfile
+from mocapbench.datasets.bvh_dataset import body_joints, canonical_offsets, detect_scale, units_to_scale
 from mocapbench.errors import InputError, MocapbenchError
 
 __all__ = [
@@ -107,8 +109,6 @@ def sidecar_path(bvh_path) -> Path:
 # --------------------------------------------------------------------------------------
 def _drawn_rows(sk) -> Tuple[np.ndarray, np.ndarray]:
     """(rows of ``positions(end_sites=True)`` that are drawn, their parents re-indexed)."""
-    from mocapbench.datasets.bvh_dataset import body_joints
-
     body = body_joints(sk)
     inside = set(body.tolist())
     sites = [sk.n_joints + k for k, (p, _) in enumerate(sk.end_sites) if p in inside]
@@ -120,8 +120,6 @@ def _drawn_rows(sk) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def _scale_for(b, units) -> Tuple[float, str]:
-    from mocapbench.datasets.bvh_dataset import canonical_offsets, detect_scale, units_to_scale
-
     scale = units_to_scale(units)
     if scale is not None:
         return scale, str(units)
@@ -202,8 +200,6 @@ def read_missing_sidecar(path, n_frames: int, names: Sequence[str], ignored: Seq
 def load_clip(path, units=None, missing=None, label: Optional[str] = None) -> ViewerClip:
     """Read a BVH file for the page. ``units``: None (guess), a unit name or metres per file
     unit; ``missing``: an ``.npy`` path (else the sidecar is used when present)."""
-    from mocapbench.datasets import bvh as bvhfile
-
     path = Path(path)
     b = bvhfile.load(path)  # a BVHError names the file and line
     if b.n_frames == 0:

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import ast
 import json
+import os
 import re
 import sys
 from typing import Any, Callable, Dict, List, Optional
 
+from mocapbench.config import DATA_ENV
 from mocapbench.errors import MocapbenchError
 
 
@@ -47,10 +49,6 @@ def add_data_option(parser) -> None:
 
 def apply_data_option(args) -> None:
     """--data-dir overrides $MOCAPBENCH_DATA for this process and the workers it starts."""
-    import os
-
-    from mocapbench.config import DATA_ENV
-
     if getattr(args, "data_dir", None):
         os.environ[DATA_ENV] = os.path.abspath(os.path.expanduser(args.data_dir))
 

@@ -8,7 +8,10 @@ import sys
 from typing import Any, Dict, Iterable, Optional
 
 import numpy as np
+from tqdm.auto import tqdm
 
+from mocapbench.evaluation import check_compatible, evaluate, fit_method, get_dataset
+from mocapbench.metrics import metric_info
 from mocapbench.tables import LEVEL, bootstrap_ci
 
 _BETTER = {"lower": "lower", "higher": "higher", "one": "→ 1", "zero": "→ 0"}
@@ -37,10 +40,6 @@ def run_evaluation(method: str, dataset: str, *, noise: str, seeds: Iterable[int
     """:func:`mocapbench.evaluation.evaluate` with a line before the fit and a bar over the
     (seed, clip) denoising calls on ``stream`` (stderr). ``progress``: True always, False
     never, None only when ``stream`` is a terminal. The result is ``evaluate``'s, unchanged."""
-    from tqdm.auto import tqdm
-
-    from mocapbench.evaluation import check_compatible, evaluate, fit_method, get_dataset
-
     stream = stream or sys.stderr
     seeds = list(seeds)
     test_ds = get_dataset(dataset, dataset_options)
@@ -65,8 +64,6 @@ def _num(x: float) -> str:
 
 def metric_rows(result: Dict[str, Any]):
     """Per metric: (name, unit, better, mean, low, high) with the interval a bootstrap over clips."""
-    from mocapbench.metrics import metric_info
-
     clips = sorted(result["clips"])
     rows = []
     for name in result["mean"]:

@@ -12,7 +12,10 @@ import numpy as np
 
 from mocapbench import io as outio
 from mocapbench.arrays import load_npy, read_npz_arrays
+from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.evaluation import get_dataset, mean_over_clips, score_arrays
+from mocapbench.noise import corrupt
 from mocapbench.units import dataset_options
 
 from ._common import add_data_option, apply_data_option, count, print_json, seed_type
@@ -26,9 +29,6 @@ def write_npz_atomic(path: Path, overwrite: bool = False, **arrays) -> None:
 
 
 def run_corrupt(args) -> int:
-    from mocapbench.evaluation import get_dataset
-    from mocapbench.noise import corrupt
-
     apply_data_option(args)
     out = Path(args.out)
     ds = get_dataset(args.dataset, dataset_options(args.units, args.dataset))
@@ -93,8 +93,6 @@ def _check_benchmark(data: Dict[str, np.ndarray], path: Path) -> None:
 
 
 def load_npz(path: Path):
-    from mocapbench.datasets.skeleton import Skeleton
-
     path = Path(path)
     data = read_npz_arrays(path, FIELD_KINDS)
     missing = [k for k in ("clean", "parents", "root", "joint_names") if k not in data]
@@ -111,8 +109,6 @@ def load_npz(path: Path):
 
 
 def score_dir(bench_dir: Path, pred_dir: Path):
-    from mocapbench.evaluation import mean_over_clips, score_arrays
-
     if not bench_dir.is_dir():
         raise MocapbenchError(f"{bench_dir}: no such benchmark folder")
     files = sorted(p for p in bench_dir.glob("*.npz"))

@@ -4,18 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mocapbench import datafetch
+from mocapbench.config import cache_dir, data_dir
+
 
 def _dest(args) -> Path:
-    from mocapbench.config import cache_dir, data_dir
-
     if args.dest:
         return Path(args.dest).expanduser()
     return data_dir() or cache_dir() / "data"
 
 
 def run_list(args) -> int:
-    from mocapbench import datafetch
-
     catalog = datafetch.load_catalog(args.catalog)
     dest = _dest(args)
     print(f"data folder: {dest}")
@@ -30,8 +29,6 @@ def run_list(args) -> int:
 
 
 def run_fetch(args) -> int:
-    from mocapbench import datafetch
-
     catalog = datafetch.load_catalog(args.catalog)
     dest = _dest(args)
     datafetch.fetch(args.name, dest, catalog, base_url=args.base_url, progress=not args.no_progress)

@@ -32,8 +32,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 from mocapbench import denoise as dn
-from mocapbench import io as outio
 from mocapbench import diagnostics_report as report
+from mocapbench import io as outio
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.diagnostics import CLEAN_TOL_MM, CUTOFF_HZ, ROOT_TOL_MM, diagnose
 from mocapbench.errors import MocapbenchError
@@ -183,7 +183,7 @@ def run(args) -> int:
     # A folder data set takes the capture's units (a registered one knows its own).
     ds_options = {"units": args.units} if args.dataset and args.units and Path(args.dataset).is_dir() else None
     if args.checkpoint:  # the checkpoint names its method when --method is left out
-        from mocapbench.methods._checkpoint import resolve_checkpoint
+        from mocapbench.methods._checkpoint import resolve_checkpoint  # imports torch (the learned extra)
 
         args.method, params = resolve_checkpoint(args.checkpoint, args.method, params)
         params.pop("checkpoint")  # prepare_method passes it on

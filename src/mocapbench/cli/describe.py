@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+from mocapbench import describe as d
+
 from ._common import print_json
 
 
 def run(args) -> int:
-    from mocapbench import describe as d
-
     kinds = [args.kind] if args.kind else d.find(args.name)
     if args.kind and args.name not in d.registry_for(args.kind) and "+" not in args.name:
         d.registry_for(args.kind).get(args.name)  # raises, with "did you mean"

@@ -18,7 +18,7 @@ def run(args) -> int:
     if args.checkpoint:
         # A method that can load trained weights takes them as its `checkpoint` parameter
         # and skips training in fit; the checkpoint names the method when --method is left out.
-        from mocapbench.methods._checkpoint import resolve_checkpoint
+        from mocapbench.methods._checkpoint import resolve_checkpoint  # imports torch (the learned extra)
 
         method, params = resolve_checkpoint(args.checkpoint, method, params)
     elif not method:

@@ -5,9 +5,14 @@ from __future__ import annotations
 import shlex
 from pathlib import Path
 
+from mocapbench import gate, leaderboard, tables
 from mocapbench import io as outio
+from mocapbench.config import cache_dir
 from mocapbench.errors import MocapbenchError
-from mocapbench.results import load_results, write_results
+from mocapbench.headline import headline
+from mocapbench.leaderboard import Config
+from mocapbench.leaderboard_plots import make_plots
+from mocapbench.results import label_of, load_results, write_results
 
 from ._common import MAX_SEEDS, MAX_WORKERS, WHY_SEEDS, WHY_WORKERS, add_data_option, apply_data_option, count
 
@@ -15,8 +20,6 @@ QUICK = Path(__file__).resolve().parent.parent / "quick.toml"
 
 
 def _config(args):
-    from mocapbench.leaderboard import Config
-
     cfg = Config.from_toml(args.config or QUICK) if (args.config or args.quick) else Config()
     for field in ("datasets", "noise", "methods", "exclude"):
         value = getattr(args, field)
@@ -53,9 +56,6 @@ def _write_text(path: Path, text: str, force: bool) -> None:
 
 
 def run_leaderboard(args) -> int:
-    from mocapbench import leaderboard, tables
-    from mocapbench.config import cache_dir
-
     apply_data_option(args)
     cfg = _config(args)
     out = Path(args.out) if args.out else fresh_folder(Path(DEFAULT_OUT))
@@ -74,8 +74,6 @@ def run_leaderboard(args) -> int:
         write_results(results_path, results, overwrite=True)
         plots = {}
         if not args.no_plots:
-            from mocapbench.leaderboard_plots import make_plots
-
             plots = make_plots(results, cfg, str(cache), out / "plots", relative_to=md_path.parent)
         _write_text(md_path, tables.markdown(results, command=results["command"], plots=plots), force=True)
     run = results["run"]
@@ -88,9 +86,6 @@ def run_leaderboard(args) -> int:
 
 def headline_summary(results) -> str:
     """The blind headline as plain text: mCE per method, causal and offline ranked apart."""
-    from mocapbench.headline import headline
-    from mocapbench.results import label_of
-
     cfg = results.get("config", {})
     ref = cfg.get("reference") or {}
     if not ref.get("method"):
@@ -113,8 +108,6 @@ def headline_summary(results) -> str:
 
 
 def run_check(args) -> int:
-    from mocapbench import gate
-
     results = load_results(args.results)
     baseline_path = Path(args.baseline)
     if args.update:

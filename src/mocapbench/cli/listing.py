@@ -6,6 +6,7 @@ import importlib
 import sys
 
 from mocapbench._optional import EXTRAS, available, install_hint
+from mocapbench.describe import one_liner
 
 KINDS = {
     "methods": ("mocapbench.methods", "METHODS"),
@@ -38,8 +39,6 @@ def _tag(meta) -> str:
 
 
 def run(args) -> int:
-    from mocapbench.describe import one_liner
-
     reg = registry_for(args.kind)
     names = reg.list(args.patterns or None)
     width = max((len(n) for n in names), default=0)

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mocapbench import plots, tables
 from mocapbench.errors import MocapbenchError
+from mocapbench.evaluation import fit_method, get_dataset
+from mocapbench.noise import corrupt
 from mocapbench.results import load_results
 
 from ._common import add_data_option, apply_data_option
 
 
 def run(args) -> int:
-    from mocapbench import plots, tables
-
     apply_data_option(args)
     out = Path(args.out)
     written = []
@@ -26,9 +27,6 @@ def run(args) -> int:
             written.append(plots.plot_bars(grp, out / name,
                                            title=f"{protocol}: {dataset}, noise {noise}: mean and 95% interval"))
     if args.dataset:
-        from mocapbench.evaluation import fit_method, get_dataset
-        from mocapbench.noise import corrupt
-
         ds = get_dataset(args.dataset)
         names = ds.split("test")
         clip_name = args.clip or names[0]

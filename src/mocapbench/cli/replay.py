@@ -15,7 +15,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from mocapbench import denoise as dn
+from mocapbench import live
+from mocapbench.datasets.representation import to_representation
+from mocapbench.datasets.skeleton import Clip
 from mocapbench.errors import MocapbenchError
+from mocapbench.noise import corrupt
 
 from ._common import seed_type
 
@@ -23,25 +28,16 @@ from ._common import seed_type
 def load_frames(path, *, noise=None, seed: int = 0, units=None):
     """(capture, world frames (T, J, 3) metres, NaN where unobserved) of a BVH file,
     corrupted by ``noise`` when given."""
-    from mocapbench import denoise as dn
-    from mocapbench import live
-    from mocapbench.datasets.representation import to_representation
-    from mocapbench.datasets.skeleton import Clip
-
     capture = dn.load_capture(path, units=units)
     world = capture.world * capture.scale
     if not noise:
         return capture, world
-    from mocapbench.noise import corrupt
-
     clip = Clip(Path(path).stem, to_representation(world, 0), capture.skeleton, capture.fps, origin=world[0, 0])
     sample = corrupt(clip, noise, seed)
     return capture, live.replay_world(sample.noisy, sample.mask, 0, world[0, 0])
 
 
 def run(args) -> int:
-    from mocapbench import live
-
     if not args.rate > 0:
         raise MocapbenchError(f"--rate must be positive, got {args.rate}")
     lsl = live.pylsl()

@@ -25,17 +25,15 @@ import sys
 import threading
 from pathlib import Path
 
+from mocapbench import denoise as dn
+from mocapbench import live
 from mocapbench.errors import MocapbenchError
+from mocapbench.methods import is_causal
 
 from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json
 
 
 def run(args) -> int:
-    from mocapbench import denoise as dn
-    from mocapbench import live
-
-    from mocapbench.methods import is_causal
-
     apply_data_option(args)
     lsl = live.pylsl()
     if not args.lookahead and not is_causal(args.method):

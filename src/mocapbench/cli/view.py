@@ -10,11 +10,10 @@ documented in mocapbench/viewer.py). Positions are scaled to metres (``--units``
 from __future__ import annotations
 
 from mocapbench.units import parse_units
+from mocapbench.viewer import write_viewer
 
 
 def run(args) -> int:
-    from mocapbench.viewer import write_viewer
-
     out, clips = write_viewer(args.inputs, args.output, overlay=args.overlay, missing=args.missing,
                               labels=args.labels, units=parse_units(args.units), force=args.force, title=args.title)
     if not args.quiet:

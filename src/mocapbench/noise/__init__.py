@@ -8,6 +8,9 @@ the noisy motion, and the mask of what is really observed. Augmentations that mo
 
 from __future__ import annotations
 
+import importlib
+import inspect
+import pkgutil
 import zlib
 from dataclasses import dataclass
 from typing import Any, Optional
@@ -33,8 +36,6 @@ class NoiseModel:
         raise NotImplementedError
 
     def get_params(self):
-        import inspect
-
         sig = inspect.signature(type(self).__init__)
         return {p: getattr(self, p) for p in sig.parameters if p != "self"}
 
@@ -80,9 +81,6 @@ def corrupt(clip, noise: Any = "paper", seed: int = 0, **params) -> NoisySample:
 
 
 def _load_builtins() -> None:
-    import importlib
-    import pkgutil
-
     for info in pkgutil.iter_modules(__path__):
         if not info.name.startswith("_"):
             importlib.import_module(f"{__name__}.{info.name}")
