@@ -8,9 +8,7 @@ there are three or more. Test clips are never used for training or tuning.
 
 from __future__ import annotations
 
-import importlib
 import os
-import pkgutil
 import zlib
 from typing import Dict, List, Optional, Sequence
 
@@ -18,7 +16,9 @@ from mocapbench.registry import Registry
 
 from .skeleton import Clip
 
-DATASETS: Registry = Registry("data set", entry_point_group="mocapbench.datasets")
+#: Built-ins: every public module of mocapbench.datasets but the ones this module needs itself.
+DATASETS: Registry = Registry("data set", entry_point_group="mocapbench.datasets", builtins="mocapbench.datasets",
+                              exclude=("registry", "skeleton", "representation"))
 
 SPLITS = ("train", "validation", "test")
 FRACTIONS = (0.7, 0.1, 0.2)
@@ -102,12 +102,3 @@ def load_dataset(name: str, **options) -> Dataset:
     if name not in DATASETS and os.path.isdir(name):
         return DATASETS.get("bvh-dir")(path=name, **options)
     return DATASETS.get(name)(**options)
-
-
-def _load_builtins() -> None:
-    for info in pkgutil.iter_modules(importlib.import_module(__package__).__path__):
-        if not info.name.startswith("_") and info.name not in ("registry", "skeleton", "representation"):
-            importlib.import_module(f"mocapbench.datasets.{info.name}")
-
-
-DATASETS.add_builtins(_load_builtins)

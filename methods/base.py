@@ -24,7 +24,10 @@ import numpy as np
 from mocapbench.errors import ParameterError
 from mocapbench.registry import Registry, RegistryError, did_you_mean
 
-METHODS: Registry = Registry("method", entry_point_group="mocapbench.methods")
+#: Built-ins: every public module of mocapbench.methods except the tooling (this module, the
+#: conformance checks).
+METHODS: Registry = Registry("method", entry_point_group="mocapbench.methods", builtins="mocapbench.methods",
+                             exclude=("base", "conformance"))
 
 
 class Method:

@@ -36,7 +36,7 @@ import numpy as np
 from mocapbench.errors import InputError
 from mocapbench.registry import Registry
 
-METRICS: Registry = Registry("metric", entry_point_group="mocapbench.metrics")
+METRICS: Registry = Registry("metric", entry_point_group="mocapbench.metrics", builtins="mocapbench.metrics")
 
 BETTER = ("lower", "higher", "one", "zero")
 

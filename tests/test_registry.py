@@ -156,3 +156,56 @@ def test_mirror_permutation_by_names():
     assert [names[i] for i in perm] == ["Hips", "RightUpLeg", "LeftUpLeg", "RHipJoint", "LHipJoint",
                                         "Arm_R", "Arm_L", "r_foot", "l_foot", "Tail_L"]
     assert unpaired == ("Tail_L",)
+
+
+def test_import_submodules_imports_public_modules_in_name_order(tmp_path, monkeypatch):
+    from mocapbench.registry import import_submodules
+
+    pkg = tmp_path / "regpkg_demo"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("LOADED = []\n")
+    for name in ("b_two", "a_one", "_private", "tooling"):
+        (pkg / f"{name}.py").write_text(f"from regpkg_demo import LOADED\nLOADED.append({name!r})\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert import_submodules("regpkg_demo", exclude=("tooling",)) == ["a_one", "b_two"]
+    import regpkg_demo
+
+    assert regpkg_demo.LOADED == ["a_one", "b_two"]
+
+
+def test_builtins_package_is_loaded_on_first_read(tmp_path, monkeypatch):
+    pkg = tmp_path / "regpkg_lazy"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("from mocapbench.registry import Registry\nREG = Registry('thing', "
+                                     "builtins='regpkg_lazy', exclude=('skip',))\n")
+    (pkg / "one.py").write_text("from regpkg_lazy import REG\nREG.register('one', 1)\n")
+    (pkg / "skip.py").write_text("raise RuntimeError('excluded modules are never imported')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import sys
+
+    import regpkg_lazy
+
+    assert "regpkg_lazy.one" not in sys.modules  # nothing until the registry is read
+    assert regpkg_lazy.REG.list() == ["one"] and regpkg_lazy.REG.get("one") == 1
+
+
+def test_every_registry_loads_its_builtins_the_same_way():
+    """Methods, noise models, metrics and data sets: each registry names its package, and a
+    fresh interpreter reading it finds that package's built-ins."""
+    import json
+    import subprocess
+    import sys
+
+    script = ("import json\n"
+              "from mocapbench.methods import METHODS\n"
+              "from mocapbench.noise import NOISE\n"
+              "from mocapbench.metrics import METRICS\n"
+              "from mocapbench.datasets.registry import DATASETS\n"
+              "print(json.dumps({r.kind: r.list() for r in (METHODS, NOISE, METRICS, DATASETS)}))\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    found = json.loads(r.stdout)
+    assert {"butterworth", "kalman", "ik", "linear-fill"} <= set(found["method"])
+    assert {"paper", "jitter", "gaps", "clean"} <= set(found["noise model"])
+    assert {"mpjpe", "mse"} <= set(found["metric"])
+    assert {"synthetic", "bvh-dir"} <= set(found["data set"])

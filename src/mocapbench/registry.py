@@ -1,15 +1,19 @@
 """One generic registry for methods, noise models, metrics and data sets.
 
 A registry maps a name to a factory (a class or a function). Names are listed with
-shell-style wildcards (``list("gru-*")``). Outside packages add entries through a Python
-entry-point group, loaded lazily the first time the registry is read, so a package that
-is not this repo can register a method with no change here.
+shell-style wildcards (``list("gru-*")``). Every registry finds its built-ins the same way:
+the first time it is read it imports every public module of its ``builtins`` package
+(:func:`import_submodules`; importing a module registers its entries). Outside packages add
+entries through a Python entry-point group, loaded lazily at the same moment, so a package
+that is not this repo can register a method with no change here.
 """
 
 from __future__ import annotations
 
 import difflib
 import fnmatch
+import importlib
+import pkgutil
 import warnings
 from importlib import metadata
 from typing import Any, Callable, Dict, Generic, Iterable, List, Optional, TypeVar
@@ -26,14 +30,33 @@ class RegistryError(MocapbenchError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+def import_submodules(package: str, exclude: Iterable[str] = ()) -> List[str]:
+    """Import every public module of ``package`` (a name not starting with ``_`` and not in
+    ``exclude``), in name order; returns the names imported."""
+    skip = set(exclude)
+    names = sorted(info.name for info in pkgutil.iter_modules(importlib.import_module(package).__path__)
+                   if not info.name.startswith("_") and info.name not in skip)
+    for name in names:
+        importlib.import_module(f"{package}.{name}")
+    return names
+
+
 class Registry(Generic[T]):
-    def __init__(self, kind: str, entry_point_group: Optional[str] = None):
+    """Entries of one ``kind``. ``builtins``: the package whose public modules (less
+    ``exclude``, the ones that hold tooling rather than entries) register the built-in
+    entries, imported on first read; ``entry_point_group``: where plugins register."""
+
+    def __init__(self, kind: str, entry_point_group: Optional[str] = None, *, builtins: Optional[str] = None,
+                 exclude: Iterable[str] = ()):
         self.kind = kind
         self.entry_point_group = entry_point_group
         self._items: Dict[str, T] = {}
         self._meta: Dict[str, Dict[str, Any]] = {}
         self._plugins_loaded = entry_point_group is None
         self._builtins: List[Callable[[], None]] = []
+        if builtins is not None:
+            skip = tuple(exclude)
+            self.add_builtins(lambda: import_submodules(builtins, skip))
 
     # -- registration -----------------------------------------------------
     def register(self, name: str, obj: Optional[T] = None, *, overwrite: bool = False, **meta: Any):
@@ -49,7 +72,8 @@ class Registry(Generic[T]):
         return add if obj is None else add(obj)
 
     def add_builtins(self, loader: Callable[[], None]) -> None:
-        """A callable that imports the modules holding the built-in entries (run once, lazily)."""
+        """A callable that imports more modules holding entries (run once, lazily, before the
+        first read); the ``builtins`` package of the constructor is one."""
         self._builtins.append(loader)
 
     def _load(self) -> None:

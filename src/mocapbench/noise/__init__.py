@@ -8,9 +8,7 @@ the noisy motion, and the mask of what is really observed. Augmentations that mo
 
 from __future__ import annotations
 
-import importlib
 import inspect
-import pkgutil
 import zlib
 from dataclasses import dataclass
 from typing import Any, Optional
@@ -19,7 +17,7 @@ import numpy as np
 
 from mocapbench.registry import Registry
 
-NOISE: Registry = Registry("noise model", entry_point_group="mocapbench.noise")
+NOISE: Registry = Registry("noise model", entry_point_group="mocapbench.noise", builtins="mocapbench.noise")
 
 
 @dataclass
@@ -79,13 +77,5 @@ def corrupt(clip, noise: Any = "paper", seed: int = 0, **params) -> NoisySample:
     model = create_noise(noise, **params)
     return model(clip.positions, clip.skeleton, clip.fps, sample_rng(seed, clip.name))
 
-
-def _load_builtins() -> None:
-    for info in pkgutil.iter_modules(__path__):
-        if not info.name.startswith("_"):
-            importlib.import_module(f"{__name__}.{info.name}")
-
-
-NOISE.add_builtins(_load_builtins)
 
 __all__ = ["NOISE", "NoiseModel", "NoisySample", "base_name", "register_noise", "create_noise", "corrupt", "sample_rng"]
