@@ -25,12 +25,11 @@ Outliers
     Observed entries that :func:`mocapbench.methods._robust.detect_outliers` finds
     implausible (bursts of noise) are not trusted (``reject_outliers=False`` turns this off;
     causal filters use the causal detector), so a filter does not smear them over their
-    neighbours. They are down-weighted rather than thrown away, because a burst of zero-mean
-    noise still carries the motion: under the thesis's noise about a third of every joint's
-    frames are in bursts, and interpolating a fast hand across them from trusted samples
-    alone did worse than not rejecting at all (Butterworth, cutoff fitted on the validation
-    clips of the Bandai-Namco set, mean mse over 20 of its training clips: 0.068 m^2 rejecting
-    and filling by PCHIP, 0.048 not rejecting, 0.027 down-weighting).
+    neighbours. By default they are down-weighted rather than thrown away (``outlier_weight``
+    in the smoothing fill below), since a burst of zero-mean noise still carries the motion;
+    ``fill="pchip"`` throws them away and interpolates from trusted samples only.
+    ``bench/test_bench_design.py::test_outliers_down_weighted`` compares the three
+    (rejecting and filling by PCHIP, not rejecting, down-weighting) on the Bandai-Namco clips.
 Gap filling (before filtering)
     Offline (``fill="smooth"``, default): unobserved and rejected entries take the values of a
     weighted smoothing spline (:func:`mocapbench.methods._gapfill.fill_smooth`: weight 1 on

@@ -40,9 +40,9 @@ distribution's 2.7 sigma), the damping floor of the Gauss-Newton steps
 
 The root's row of the benchmark representation (its displacement from the previous frame)
 gets the row's robust temporal track (step 1 on that row, ``root="track"``, the default);
-``root="fill"`` passes it through with unobserved entries filled linearly. On the 17
-validation clips of bandai-namco-1 with ``paper`` noise the track lowers ik's mse from 0.0261
-to 0.0186 m^2, since that noise puts 0.1 m bursts on the row too.
+``root="fill"`` passes it through with unobserved entries filled linearly. The track is the
+default because the ``paper`` noise puts bursts on that row too; the two are compared on the
+validation clips of bandai-namco-1 by ``bench/test_bench_design.py::test_ik_root_track``.
 """
 
 from __future__ import annotations
@@ -270,9 +270,10 @@ class IK(Method):
     ``cutoff_hz=0`` turns the temporal track off (per-frame IK only).
 
     Defaults (scale 0.02 m, cutoff 5 Hz, prior 4, 2 + 5 iterations) were chosen on 25
-    Bandai-Namco clips of the train split under the ``paper`` noise (mse 0.025 there, against
-    0.218 for ``linear-fill``); ``fit`` refines the first two. Under that noise about 28% of
-    the observed entries are bursts, so the track carries much of the estimate.
+    Bandai-Namco clips of the train split under the ``paper`` noise
+    (``bench/test_bench_design.py::test_ik_defaults`` scores them against ``linear-fill``);
+    ``fit`` refines the first two. That noise puts many observed entries in bursts, so the
+    track carries much of the estimate.
     """
 
     causal = False  # the temporal track and the linear fill look at future frames

@@ -47,8 +47,9 @@ from .base import Method, register_method
 DEFAULT_Q = {"cv": 0.2, "ca": 150.0}
 #: the other parameters before any fit: what fit picks for ``kalman`` (cv) on the Bandai-Namco
 #: validation clips with the thesis's noise. The gate is off: behind the detector it rejects
-#: real fast motion more often than it catches a burst the detector missed (its best value
-#: there, 0.9999, gives a 15% larger mse); fit turns it on where it helps.
+#: real fast motion more often than it catches a burst the detector missed (against its best
+#: value there, 0.9999: bench/test_bench_design.py::test_kalman_gate_off); fit turns it on
+#: where it helps.
 DEFAULTS = {"robust": True, "outlier_noise": 0.05, "measurement_noise": 0.01, "gate": "off"}
 #: the tuner's candidates, searched in this order
 SEARCH_SPACE = {

@@ -146,3 +146,20 @@ def test_the_checker_sees_a_bare_lazy_import(tmp_path):
     with pytest.raises(AssertionError, match="bare line 2"):
         test_function_level_imports_say_why("bare", bare)
     test_function_level_imports_say_why("explained", explained)
+
+
+def test_cited_bench_files_exist():
+    """A docstring or comment that cites ``bench/FILE.py`` (``::test_name``) names a file and a
+    test that exist, so a figure's pointer does not go stale."""
+    import re
+
+    cited = 0
+    for name, path in MODULES:
+        text = path.read_text(encoding="utf-8")
+        for m in re.finditer(r"(?<![\w/])bench/([\w/]+\.py)(?:::(\w+))?", text):
+            target = ROOT / "bench" / m.group(1)
+            assert target.is_file(), f"{name} cites {m.group(0)}, which does not exist"
+            if m.group(2):
+                assert f"def {m.group(2)}(" in target.read_text(encoding="utf-8"), f"{name} cites {m.group(0)}"
+            cited += 1
+    assert cited >= 5  # filters, kalman, ik (twice), retarget, denoise

@@ -21,7 +21,7 @@ ending in ``ik``) the file reproduces it to the precision of the text (10 signif
 digits); a method that changes bone lengths cannot be written exactly by a skeleton, and
 the error is then the distance from its output to the skeleton's least-squares pose. Every
 run measures and reports its own figures; those on the shared clips are measured by
-``bench/test_bench_ik.py``.
+``bench/test_bench_design.py::test_writer_reconstruction``.
 
 Outputs are written all or nothing (:func:`mocapbench.io.write_all`): each through a
 temporary file and a rename, so an output is complete or absent, and when one of a run's

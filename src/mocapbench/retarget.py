@@ -19,7 +19,7 @@ Where the positions have the file's bone lengths the written file reproduces the
 precision of the text; a method that changes bone lengths cannot be written exactly by a
 skeleton, and the file then holds the skeleton's least-squares pose. Every ``denoise`` run
 measures and reports its own reconstruction error (``reconstruction_mm``); the figures on
-the shared clips are measured by ``bench/test_bench_ik.py``.
+the shared clips are measured by ``bench/test_bench_design.py::test_writer_reconstruction``.
 
 This module sits above :mod:`mocapbench.methods` (it runs the IK solver), which is why it is
 not in :mod:`mocapbench.datasets.capture` with the rest of the capture's BVH layout.
