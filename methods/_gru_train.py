@@ -264,7 +264,9 @@ def velocity_loss(estimate: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
 def loss_of(net, clean, noisy, mask, labels, bce_weight: float, h0: Optional[torch.Tensor] = None,
             vel_weight: float = 0.0):
     """(loss, final hidden state) of one batch of windows started from hidden state ``h0``:
-    eq. 4, plus ``vel_weight`` times :func:`velocity_loss`, plus the gate's BCE."""
+    eq. 4, plus ``vel_weight`` times :func:`velocity_loss`, plus the gate's BCE. A network
+    whose estimate covers only the last frames of its windows (the causal SmoothNet: the
+    last one) is scored on those frames."""
     estimate, logits, h = net(noisy, mask, h0)
     if estimate.shape[1] != clean.shape[1]:  # a network that estimates its window's last frames only
         clean = clean[:, clean.shape[1] - estimate.shape[1]:]
