@@ -163,3 +163,56 @@ def test_cited_bench_files_exist():
                 assert f"def {m.group(2)}(" in target.read_text(encoding="utf-8"), f"{name} cites {m.group(0)}"
             cited += 1
     assert cited >= 5  # filters, kalman, ik (twice), retarget, denoise
+
+
+#: The layers, bottom first; a module imports only from its own layer or the ones below.
+LAYERS = ("base", "datasets", "noise+metrics", "methods", "pipeline", "apps", "cli", "testing")
+BASE = {"mocapbench", "mocapbench.errors", "mocapbench._optional", "mocapbench.io", "mocapbench.arrays",
+        "mocapbench.config", "mocapbench.registry", "mocapbench.validation", "mocapbench.hints",
+        "mocapbench.executors", "mocapbench.datafetch"}
+PIPELINE = {"mocapbench.tuning", "mocapbench.methods.conformance", "mocapbench.fitstate", "mocapbench.evaluation",
+            "mocapbench.missing", "mocapbench.retarget", "mocapbench.diagnostics"}
+
+
+def layer(name: str) -> int:
+    if name in BASE:
+        return LAYERS.index("base")
+    if name in PIPELINE:
+        return LAYERS.index("pipeline")
+    part = name.split(".")[1]
+    table = {"datasets": "datasets", "noise": "noise+metrics", "metrics": "noise+metrics", "methods": "methods",
+             "cli": "cli", "testing": "testing"}
+    return LAYERS.index(table.get(part, "apps"))
+
+
+def test_imports_point_down_the_layers():
+    """Every import of a mocapbench module, at any depth in a file, goes to the importer's
+    own layer or one below it (the package docstring draws the same map)."""
+    names = {n for n, _ in MODULES}
+    up, down = [], 0
+    for name, path in MODULES:
+        for node, module, _ in _imports(path):
+            target = _absolute(name, path, module)
+            if not target.startswith("mocapbench"):
+                continue
+            while target not in names:  # an attribute of a module: its module
+                target = target.rpartition(".")[0]
+            if isinstance(node, ast.ImportFrom):  # `from pkg import submodule` imports the submodule
+                targets = [f"{target}.{a.name}" for a in node.names if f"{target}.{a.name}" in names] or [target]
+            else:
+                targets = [target]
+            for t in targets:
+                if t == "mocapbench" and name != "mocapbench":  # the package itself: lazy names only
+                    continue
+                if layer(t) > layer(name):
+                    up.append(f"{name} ({LAYERS[layer(name)]}) line {node.lineno} -> {t} ({LAYERS[layer(t)]})")
+                down += layer(t) < layer(name)
+    assert up == []
+    assert down > 100  # the check saw the graph: e.g. denoise -> datasets.capture, retarget -> methods.ik
+
+
+def test_layer_assignments():
+    assert [layer(n) for n in ("mocapbench.io", "mocapbench.datasets.capture", "mocapbench.noise.paper",
+                               "mocapbench.metrics.core", "mocapbench.methods.ik", "mocapbench.retarget",
+                               "mocapbench.denoise", "mocapbench.cli.denoise", "mocapbench.testing.noisy_bvh")] \
+        == [0, 1, 2, 2, 3, 4, 5, 6, 7]

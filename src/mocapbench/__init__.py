@@ -13,6 +13,36 @@ The verbs a notebook needs are attributes of the package, imported on first use 
 ``load_bvh``, ``save_bvh``: :mod:`mocapbench.api`; ``corrupt``: :func:`mocapbench.noise.corrupt`;
 ``create_method``: :func:`mocapbench.methods.create_method`; ``score``:
 :func:`mocapbench.metrics.score`; ``evaluate``: :func:`mocapbench.evaluation.evaluate`.
+
+Where the code is. Three top-level folders of the repository install as subpackages
+(``package-dir`` in pyproject.toml); everything else is under ``src/mocapbench/``::
+
+    folder             imported as
+    datasets/          mocapbench.datasets   BVH reading and writing, skeletons, the benchmark
+                                             representation, forward kinematics, captures, data sets
+    metrics/           mocapbench.metrics    the shared metrics and their registry
+    methods/           mocapbench.methods    the denoisers, their registry, the conformance checks
+    src/mocapbench/    mocapbench            the core modules, and:
+      noise/           mocapbench.noise      the noise models and their registry
+      cli/             mocapbench.cli        the ``mocapbench`` command, one module per subcommand
+      testing/         mocapbench.testing    helpers for tests and benchmarks (sample BVH files,
+                                             noise written into BVH files, a reference FK)
+
+The layers, bottom first; a module imports only from its own layer or those below
+(``tests/test_layout.py`` checks it):
+
+1. base: ``errors``, ``io`` (atomic writes), ``arrays``, ``config``, ``registry``,
+   ``validation``, ``hints``, ``executors``, ``datafetch``;
+2. ``mocapbench.datasets``;
+3. ``mocapbench.noise`` and ``mocapbench.metrics``;
+4. ``mocapbench.methods``;
+5. the pipeline: ``tuning`` (and ``methods.conformance``, which tunes), ``fitstate``,
+   ``evaluation`` (fit, corrupt, denoise, score; ``prepare_method``), ``missing``,
+   ``retarget`` (positions onto a BVH skeleton by IK), ``diagnostics``;
+6. the applications: ``denoise``, ``live``, ``api``, ``units``, ``leaderboard``, ``tables``,
+   ``headline``, ``results``, ``gate``, ``plots``, ``viewer``, ``describe`` and the rest;
+7. ``mocapbench.cli``, which nothing in the library imports;
+8. ``mocapbench.testing``, which only tests and benchmarks import.
 """
 
 import importlib as _importlib
