@@ -37,6 +37,8 @@ from mocapbench import io as outio
 from mocapbench._optional import require
 from mocapbench.errors import MocapbenchError, ParameterError
 
+from .base import METHODS
+
 torch = require("torch", extra="learned", purpose="the learned methods' checkpoints")
 
 FORMAT = "mocapbench-checkpoint"
@@ -162,8 +164,6 @@ def _to_cpu(obj):
 def learned_classes() -> Dict[str, List[Tuple[str, Any]]]:
     """Class path ("module.Class") -> [(registered name, factory)] of every registered
     method whose class trains a model."""
-    from mocapbench.methods import METHODS
-
     out: Dict[str, List[Tuple[str, Any]]] = {}
     for name in METHODS.list():
         factory = METHODS.get(name)

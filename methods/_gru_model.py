@@ -26,6 +26,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from mocapbench._optional import require
+from mocapbench.errors import InputError, MocapbenchError
 
 torch = require("torch", extra="learned", purpose="the learned methods")
 nn = torch.nn
@@ -85,8 +86,6 @@ class Stream:
 
     def __init__(self, net: GRUDenoiser, device: torch.device):
         if net.bidirectional:
-            from mocapbench.errors import MocapbenchError
-
             raise MocapbenchError("a bidirectional GRU needs the whole clip: it cannot stream")
         self.net, self.device = net.eval(), device
         self.h: Optional[torch.Tensor] = None
@@ -103,8 +102,6 @@ class Stream:
         j = self.net.n_joints
         frame = np.asarray(frame, dtype=np.float32)
         if frame.shape != (j, 3):
-            from mocapbench.errors import InputError
-
             raise InputError(f"a frame must have shape ({j}, 3), got {frame.shape}")
         self._x[0, 0] = torch.from_numpy(frame)
         self._m[0, 0] = True if mask is None else torch.from_numpy(np.asarray(mask, dtype=bool).reshape(j))

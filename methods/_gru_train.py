@@ -27,6 +27,7 @@ Imports torch (the ``learned`` extra): only load it from inside fit.
 from __future__ import annotations
 
 import math
+import platform
 import signal
 import sys
 import threading
@@ -36,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from mocapbench._optional import require
 from mocapbench.errors import MocapbenchError
@@ -111,8 +113,6 @@ def device_name(device: torch.device) -> str:
     """What the device is, in words: the GPU's model, or the CPU's."""
     if device.type == "cuda":
         return torch.cuda.get_device_name(device)
-    import platform
-
     try:  # Linux names the model; platform only names the architecture
         with open("/proc/cpuinfo") as fh:
             for line in fh:
@@ -330,8 +330,6 @@ def train_loop(net, optimizer, cfg: TrainConfig, sampler: WindowSampler, noise, 
     A first Ctrl-C lets the running iteration finish, so the saved state is one the run
     passed through and resuming ends exactly where an uninterrupted run would; a second
     Ctrl-C stops at once and keeps the last periodic checkpoint."""
-    from tqdm.auto import tqdm
-
     net.train()
     params = [p for p in net.parameters() if p.requires_grad]
     bar = tqdm(total=cfg.iterations, initial=state.iteration, desc=desc, disable=not progress,

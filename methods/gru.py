@@ -74,6 +74,7 @@ import numpy as np
 from mocapbench._optional import require
 from mocapbench.errors import InputError, MocapbenchError
 from mocapbench.hints import joint_difference
+from mocapbench.noise import NOISE, create_noise
 
 from .base import Method, register_method
 
@@ -169,8 +170,6 @@ class GRUMethod(Method):
         """What a checkpoint was trained from, and its two hashes: ``config_hash`` (everything
         that decides the final weights: configuration, noise, seed, data set and split) and
         ``resume_hash`` (the same but the iteration budget, which a resumed run may raise)."""
-        from mocapbench.noise import create_noise
-
         model = create_noise(self.training_noise(noise))
         params = self.get_params()
         training = {k: v for k, v in params.items() if k not in RUNTIME + ("iterations", "seed")
@@ -209,8 +208,8 @@ class GRUMethod(Method):
         """
         torch = _torch()
 
-        from . import _checkpoint as ck
-        from . import _gru_train as tr
+        from . import _checkpoint as ck  # imports torch (the learned extra)
+        from . import _gru_train as tr  # imports torch (the learned extra)
 
         self._validate()
         train, validation = list(train), list(validation)
@@ -221,8 +220,6 @@ class GRUMethod(Method):
             if not clip.skeleton.same_topology(skeleton) or abs(clip.fps - fps) > 1e-6 * fps:
                 raise MocapbenchError(f"clip {clip.name!r} has another skeleton or frame rate than "
                                       f"{train[0].name!r}: one model serves one skeleton at one fps")
-        from mocapbench.noise import create_noise
-
         noise_model = create_noise(self.training_noise(noise))
         ident = self.identity(train, validation, noise=noise_model, seed=seed, dataset=dataset)
         device = tr.resolve_device(self.device)
@@ -259,12 +256,12 @@ class GRUMethod(Method):
 
     def _normalisation(self, train):
         """The (mean, scale) pair the network's inputs are normalised by."""
-        from . import _gru_train as tr
+        from . import _gru_train as tr  # imports torch (the learned extra)
 
         return tr.normalisation(train, self.std_floor)
 
     def _sampler(self, train):
-        from . import _gru_train as tr
+        from . import _gru_train as tr  # imports torch (the learned extra)
 
         return (tr.ClipSampler if self.stateful else tr.WindowSampler)(train, self.window)
 
@@ -276,7 +273,7 @@ class GRUMethod(Method):
     def _build(self, n_joints: int, seed: int):
         torch = _torch()
 
-        from ._gru_model import GRUDenoiser
+        from ._gru_model import GRUDenoiser  # imports torch (the learned extra)
 
         with torch.random.fork_rng(devices=[]):  # seed the initial weights, leave global state alone
             torch.manual_seed(seed)
@@ -299,8 +296,8 @@ class GRUMethod(Method):
                 "rng": state.rng_state, "lanes": state.lanes}
 
     def _restore(self, path, ident, net, optimizer, rng, sampler):
-        from . import _checkpoint as ck
-        from . import _gru_train as tr
+        from . import _checkpoint as ck  # imports torch (the learned extra)
+        from . import _gru_train as tr  # imports torch (the learned extra)
 
         payload = ck.load_checkpoint(path)
         meta = payload["meta"]
@@ -364,7 +361,7 @@ class GRUMethod(Method):
     # -- checkpoints ------------------------------------------------------------
     def save(self, path) -> Path:
         """Write the fitted model (weights, configuration, normalisation, metadata)."""
-        from . import _checkpoint as ck
+        from . import _checkpoint as ck  # imports torch (the learned extra)
 
         net = self._fitted()
         return ck.save_checkpoint(path, self.meta_, net.state_dict())
@@ -374,7 +371,7 @@ class GRUMethod(Method):
         (``architecture_keys``: the parameters the weights only fit) replaces this method's;
         :func:`mocapbench.methods._checkpoint.resolve_checkpoint` is where parameters a user
         set explicitly are checked against it."""
-        from . import _checkpoint as ck
+        from . import _checkpoint as ck  # imports torch (the learned extra)
 
         payload = ck.load_checkpoint(path)
         meta = payload["meta"]
@@ -394,7 +391,7 @@ class GRUMethod(Method):
             net.load_state_dict(payload["model"])
         except RuntimeError as exc:
             raise MocapbenchError(f"{path}: weights do not fit the recorded architecture ({exc})") from None
-        from ._gru_train import resolve_device
+        from ._gru_train import resolve_device  # imports torch (the learned extra)
 
         self.net_ = net.to(resolve_device(self.device)).eval()
         self.meta_ = meta
@@ -438,7 +435,7 @@ class GRUMethod(Method):
 
     def stream(self, skeleton=None, fps=None):
         """A :class:`~mocapbench.methods._gru_model.Stream`: ``step(frame, mask)`` one frame at a time."""
-        from ._gru_model import Stream
+        from ._gru_model import Stream  # imports torch (the learned extra)
 
         net = self._fitted()
         if skeleton is not None:
@@ -447,7 +444,7 @@ class GRUMethod(Method):
 
     def initialise(self, skeleton, fps: float, seed: int = 0) -> "GRUMethod":
         """Untrained weights and identity normalisation: for timing and smoke tests only."""
-        from ._gru_train import resolve_device
+        from ._gru_train import resolve_device  # imports torch (the learned extra)
 
         self.net_ = self._build(skeleton.n_joints, seed).to(resolve_device(self.device)).eval()
         self.meta_ = {"skeleton": _skeleton_record(skeleton), "fps": float(fps), "training": {"iterations_done": 0}}
@@ -457,7 +454,7 @@ class GRUMethod(Method):
 def from_checkpoint(path, **overrides) -> GRUMethod:
     """The method a checkpoint was trained as (its registered class, with its recorded
     parameters), loaded from it; ``overrides`` set runtime parameters such as ``device``."""
-    from . import _checkpoint as ck
+    from . import _checkpoint as ck  # imports torch (the learned extra)
 
     meta = ck.load_checkpoint(path)["meta"]
     cls = ck.checkpoint_class(path, meta)
@@ -484,8 +481,6 @@ def noise_label(record: Optional[Dict[str, Any]]) -> Optional[str]:
     it is a registered model with its default parameters, else ``Class(params)``."""
     if not record:
         return None
-    from mocapbench.noise import NOISE
-
     params = json.loads(json.dumps(record.get("params", {}), default=repr))  # tuples as lists, as stored
     for name in NOISE.list():
         factory = NOISE.get(name)

@@ -38,6 +38,7 @@ from typing import Any, Dict, Optional
 import numpy as np
 
 from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.noise import NOISE
 
 from .base import register_method
 from .gru import GRUMethod, _torch
@@ -102,8 +103,6 @@ class SmoothNetMethod(GRUMethod):
         """``noise``, or ``train-mix`` (``mixed`` where ``train-mix`` is not registered)."""
         if noise is not None:
             return noise
-        from mocapbench.noise import NOISE
-
         return self.default_noise if self.default_noise in NOISE else "mixed"
 
     # -- configuration --------------------------------------------------------
@@ -137,20 +136,20 @@ class SmoothNetMethod(GRUMethod):
 
     # -- the network ------------------------------------------------------------
     def _normalisation(self, train):
-        from . import _gru_train as tr
+        from . import _gru_train as tr  # imports torch (the learned extra)
 
         mean, _ = tr.normalisation(train, self.std_floor)
         return mean, window_scale(train, self.window, self.std_floor)
 
     def _sampler(self, train):
-        from . import _gru_train as tr
+        from . import _gru_train as tr  # imports torch (the learned extra)
 
         return tr.WindowSampler(train, self.window)
 
     def _build(self, n_joints: int, seed: int):
         torch = _torch()
 
-        from ._smoothnet_model import SmoothNet
+        from ._smoothnet_model import SmoothNet  # imports torch (the learned extra)
 
         with torch.random.fork_rng(devices=[]):  # seed the initial weights, leave global state alone
             torch.manual_seed(seed)

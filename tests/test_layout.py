@@ -19,8 +19,6 @@ LAZY_OK = {"torch", "dask", "pylsl", "playwright", "matplotlib", "pytest", "toml
 #: Modules whose function-level imports are not yet moved to the top or explained.
 NOT_YET_CONVERTED = {
     "mocapbench.leaderboard", "mocapbench.leaderboard_plots", "mocapbench.plots",
-    "mocapbench.cli.train", "mocapbench.methods.gru", "mocapbench.methods.smoothnet",
-    "mocapbench.methods._gru_model", "mocapbench.methods._gru_train", "mocapbench.methods._checkpoint",
     "mocapbench.methods._gapfill",
 }
 

@@ -16,26 +16,16 @@ from pathlib import Path
 from typing import Any, Dict, List
 
 from mocapbench import io as outio
+from mocapbench.datasets.registry import load_dataset
 from mocapbench.errors import MocapbenchError
+from mocapbench.methods import create_method, list_methods
 from mocapbench.units import dataset_options
 
-from ._common import MAX_ITERATIONS, WHY_ITERATIONS, add_data_option, add_param_option, count, parse_params, seed_type
-
-try:
-    from ._common import apply_data_option
-except ImportError:  # older _common: the same behaviour, here
-    def apply_data_option(args) -> None:
-        import os
-
-        from mocapbench.config import DATA_ENV
-
-        if getattr(args, "data_dir", None):
-            os.environ[DATA_ENV] = os.path.abspath(os.path.expanduser(args.data_dir))
+from ._common import (MAX_ITERATIONS, WHY_ITERATIONS, add_data_option, add_param_option, apply_data_option, count,
+                      parse_params, seed_type)
 
 
 def _method(name: str, params: Dict[str, Any], args):
-    from mocapbench.methods import create_method
-
     params = dict(params)
     if args.iterations is not None:
         params["iterations"] = args.iterations
@@ -47,14 +37,12 @@ def _method(name: str, params: Dict[str, Any], args):
         method = create_method(name, **params)
     except (KeyError, ValueError) as exc:
         raise MocapbenchError(str(exc)) from None
-    if not hasattr(method, "train_model"):
-        raise MocapbenchError(f"method {name!r} is not trained by `mocapbench train` (it has no train_model)")
+    if not method.trainable:
+        raise MocapbenchError(f"method {name!r} is not trained by `mocapbench train` (it learns no model)")
     return method
 
 
 def _data(args):
-    from mocapbench.datasets.registry import load_dataset
-
     apply_data_option(args)
     try:
         ds = load_dataset(args.dataset, **(dataset_options(args.units, args.dataset) or {}))
@@ -105,9 +93,7 @@ def export(name: str, method, target) -> Path:
 
 
 def run_sweep(args) -> int:
-    from mocapbench.methods import list_methods
-
-    from mocapbench.methods._checkpoint import read_meta
+    from mocapbench.methods._checkpoint import read_meta  # imports torch (the learned extra)
 
     names: List[str] = []
     for pattern in args.methods:
