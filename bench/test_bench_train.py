@@ -36,6 +36,8 @@ CASES = {  # case -> (registered name, parameters)
     "gru-gated-long-1x256": ("gru-gated-long-1x256", {}),
     "smoothnet-causal-32": ("smoothnet-causal-32", {}),
     "smoothnet-32": ("smoothnet-32", {}),
+    # the size the committed checkpoints were trained at (bench/checkpoints/smoothnet.md)
+    "smoothnet-causal-32-small": ("smoothnet-causal-32", {"hidden": 256, "res_hidden": 128, "batch": 32}),
 }
 NOISE = "train-mix"
 
