@@ -10,11 +10,11 @@ from typing import Dict
 
 import numpy as np
 
+from mocapbench import evaluation
 from mocapbench import io as outio
 from mocapbench.arrays import load_npy, read_npz_arrays
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.errors import InputError, MocapbenchError
-from mocapbench.evaluation import get_dataset, mean_over_clips, score_arrays
 from mocapbench.noise import corrupt
 from mocapbench.units import dataset_options
 
@@ -31,7 +31,7 @@ def write_npz_atomic(path: Path, overwrite: bool = False, **arrays) -> None:
 def run_corrupt(args) -> int:
     apply_data_option(args)
     out = Path(args.out)
-    ds = get_dataset(args.dataset, dataset_options(args.units, args.dataset))
+    ds = evaluation.get_dataset(args.dataset, dataset_options(args.units, args.dataset))
     clips = ds.clips(args.split, limit=args.limit)
     meta_path = out / "benchmark.json"
     if not args.force:  # every output checked before any work
@@ -122,7 +122,7 @@ def score_dir(bench_dir: Path, pred_dir: Path):
             raise MocapbenchError(f"no prediction for clip {f.stem!r}: expected {pred_path}")
         pred = load_npy(pred_path, PREDICTION_KINDS)
         try:
-            scores = score_arrays(data["clean"], pred, skeleton)
+            scores = evaluation.score_arrays(data["clean"], pred, skeleton)
         except MocapbenchError as exc:
             raise InputError(str(exc), path=pred_path) from None
         for metric, value in scores.items():
@@ -130,7 +130,7 @@ def score_dir(bench_dir: Path, pred_dir: Path):
                 raise InputError(f"metric {metric} of clip {f.stem!r} is {value}, which JSON cannot carry; "
                                  "nothing printed", path=pred_path)
         per_clip[f.stem] = scores
-    return {"mean": mean_over_clips(per_clip), "clips": per_clip}
+    return {"mean": evaluation.mean_over_clips(per_clip), "clips": per_clip}
 
 
 def run_score(args) -> int:
