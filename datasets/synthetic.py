@@ -24,7 +24,7 @@ import numpy as np
 
 from mocapbench.errors import InputError
 
-from .kinematics import axis_rotation, euler_to_matrix, forward_kinematics
+from .kinematics import axis_rotation
 from .registry import Dataset, register_dataset
 from .representation import to_representation
 from .skeleton import Clip, Skeleton
@@ -74,6 +74,9 @@ SKELETON = synthetic_skeleton()
 
 
 # -- rotations and the pose ----------------------------------------------------------------
+# Written out here rather than through datasets.kinematics (euler_to_matrix, forward_kinematics),
+# which give the same values to within 1 ulp: the CI baseline pins the synthetic clips bit for
+# bit, and a last-bit change moves the tuned pca and gru rows past the gate's tolerance.
 def euler(angles: np.ndarray) -> np.ndarray:
     """(..., 3) angles (x, y, z) in radians -> (..., 3, 3) ``Ry @ Rz @ Rx`` (X applied first).
 
@@ -82,21 +85,39 @@ def euler(angles: np.ndarray) -> np.ndarray:
     X angle tilts an upward bone (the spine) forward and turns the toes down. A positive Z
     angle moves a hanging limb towards +X (outwards on the left, inwards on the right).
     """
-    return euler_to_matrix(np.asarray(angles, dtype=np.float64)[..., [1, 2, 0]], "YZX", degrees=False)
+    ca, sa = np.cos(angles[..., 0]), np.sin(angles[..., 0])
+    cb, sb = np.cos(angles[..., 1]), np.sin(angles[..., 1])
+    cc, sc = np.cos(angles[..., 2]), np.sin(angles[..., 2])
+    # Rz @ Rx, written out, then Ry on the left (cheaper than stacking three matrices)
+    m0 = (cc, -sc * ca, sc * sa)
+    m1 = (sc, cc * ca, -cc * sa)
+    m2 = (0.0, sa, ca)
+    out = np.empty(angles.shape[:-1] + (3, 3))
+    for k in range(3):
+        out[..., 0, k] = cb * m0[k] + sb * m2[k]
+        out[..., 1, k] = m1[k]
+        out[..., 2, k] = -sb * m0[k] + cb * m2[k]
+    return out
 
 
 def pose(local: np.ndarray, root_rot: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Positions relative to the root (T, J, 3) and global rotations (T, J, 3, 3) of
-    :data:`SKELETON` (:func:`~mocapbench.datasets.kinematics.forward_kinematics`).
+    :data:`SKELETON`: :func:`~mocapbench.datasets.kinematics.forward_kinematics` with the
+    root's rotation applied and the root at the origin.
 
     ``local`` (T, J, 3, 3) rotates each joint's children; ``root_rot`` (T, 3, 3) orients the
-    root, which sits at the origin.
+    root. The loop runs over joints (parents come first), vectorized over frames.
     """
-    rot = np.array(local, dtype=np.float64, copy=True)
-    rot[:, SKELETON.root] = root_rot @ rot[:, SKELETON.root]
-    offsets = np.broadcast_to(SKELETON.offsets, rot.shape[:2] + (3,)).copy()
-    offsets[:, SKELETON.root] = 0.0
-    return forward_kinematics(SKELETON.parents, rot, offsets, return_rotations=True)
+    t = local.shape[0]
+    glob = np.empty_like(local)
+    pos = np.zeros((t, SKELETON.n_joints, 3))
+    for j, p in enumerate(SKELETON.parents):
+        if p < 0:
+            glob[:, j] = root_rot @ local[:, j]
+        else:
+            glob[:, j] = glob[:, p] @ local[:, j]
+            pos[:, j] = pos[:, p] + glob[:, p] @ SKELETON.offsets[j]
+    return pos, glob
 
 
 def _contact_points(pos, glob) -> np.ndarray:
