@@ -18,7 +18,6 @@ FOLDERS = {"src/mocapbench": "mocapbench", "methods": "mocapbench.methods",
 LAZY_OK = {"torch", "dask", "pylsl", "playwright", "matplotlib", "pytest", "tomllib", "tomli", "fcntl"}
 #: Modules whose function-level imports are not yet moved to the top or explained.
 NOT_YET_CONVERTED = {
-    "mocapbench.leaderboard", "mocapbench.leaderboard_plots", "mocapbench.plots",
     "mocapbench.methods._gapfill",
 }
 

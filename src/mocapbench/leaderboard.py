@@ -29,16 +29,28 @@ an interrupted run picks up where it stopped.
 
 from __future__ import annotations
 
+import inspect
+import os
 import platform
 import sys
 import time
+from importlib import metadata
 from typing import Any, Dict, List, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from tqdm import tqdm
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python < 3.11
+    import tomli as tomllib
 
 from mocapbench.cache import Cache, _file_digest, method_modules, source_fingerprint, stable_hash
 from mocapbench.errors import MocapbenchError
-from mocapbench.noise import base_name
+from mocapbench.evaluation import fit_method, get_dataset, mean_over_clips, run_cell
+from mocapbench.executors import make_executor
+from mocapbench.methods import METHODS, create_method, list_methods
+from mocapbench.noise import NOISE, base_name, corrupt
 from mocapbench.noise.severity import LEVELS, SCENARIOS, conditions
 from mocapbench.results import SCHEMA, label_of
 from mocapbench.tuning import Budget
@@ -132,10 +144,6 @@ class Config(BaseModel):
     @classmethod
     def from_toml(cls, path) -> "Config":
         try:
-            import tomllib
-        except ModuleNotFoundError:  # Python < 3.11
-            import tomli as tomllib
-        try:
             with open(path, "rb") as fh:
                 raw = tomllib.load(fh)
         except OSError as exc:
@@ -180,8 +188,6 @@ class Config(BaseModel):
         return label_of(self.reference.method, self.reference.params)
 
     def method_names(self) -> List[str]:
-        from mocapbench.methods import list_methods
-
         names: List[str] = [self.baseline]
         for pattern in self.methods:
             hits = [pattern] if "+" in pattern else list_methods(pattern)
@@ -210,14 +216,11 @@ def _schema_message(exc: ValidationError) -> str:
 
 # -- jobs (run in worker processes: plain functions on plain data) -----------------------
 def _dataset(name: str, options: Dict[str, Any]):
-    from mocapbench.evaluation import get_dataset
-
     return get_dataset(name, options)
 
 
-def fit_job(job: Dict[str, Any]) -> Dict[str, Any]:
-    from mocapbench.evaluation import fit_method
 
+def fit_job(job: Dict[str, Any]) -> Dict[str, Any]:
     cache = Cache(job["cache"])
     if not cache.has_object("fits", job["key"]):
         train = _dataset(job["train_dataset"], job["train_options"])
@@ -232,8 +235,6 @@ def fit_job(job: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
-    from mocapbench.evaluation import mean_over_clips, run_cell
-
     cache = Cache(job["cache"])
     cached = cache.get_json("cells", job["key"])
     if cached is not None:
@@ -299,8 +300,6 @@ def _entries(config: Config):
 
 
 def plan(config: Config, cache_root: str):
-    from mocapbench.methods import METHODS, create_method
-
     fits: Dict[str, Dict[str, Any]] = {}
     cells: List[Dict[str, Any]] = []
     tests = config.test_conditions()
@@ -371,24 +370,16 @@ def _by_content(params: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def _noise_modules(names) -> List[str]:
-    import inspect
-
-    from mocapbench.noise import NOISE
-
     return sorted({inspect.getmodule(NOISE.get(base_name(n))).__name__ for n in names} | {"mocapbench.noise.severity"})
 
 
 def _dataset_modules(name: str, options) -> List[str]:
-    import inspect
-
     return [inspect.getmodule(type(_dataset(name, options))).__name__]
 
 
 # -- running --------------------------------------------------------------------------
 def run(config: Config, cache_root: str, executor: str = "process", workers: Optional[int] = None,
         scheduler: Optional[str] = None, progress: bool = True) -> Dict[str, Any]:
-    from mocapbench.executors import make_executor
-
     fits, cells = plan(config, str(cache_root))
     cache = Cache(cache_root)
     todo_fits = [f for f in fits if not cache.has_object("fits", f["key"])]
@@ -420,9 +411,6 @@ def timing_pass(config: Config, records: List[Dict[str, Any]], cache: Cache, pro
     process, one row at a time. The row's blind fit (from the cache) denoises whole test clips
     of ``timing_condition`` (up to ``timing_frames`` frames): one warm-up pass, then the median
     of ``timing_repeats`` timed passes. Returns ``{"how": ..., "rows": {dataset: {label: fps}}}``."""
-    from mocapbench.evaluation import get_dataset
-    from mocapbench.noise import corrupt
-
     rows: Dict[str, Dict[str, float]] = {}
     chosen = {}
     for r in records:
@@ -457,8 +445,6 @@ def _progress(items, progress: bool, desc: str):
     items = list(items)
     if not progress:
         return items
-    from tqdm import tqdm
-
     return tqdm(items, desc=desc, unit="row")
 
 
@@ -476,16 +462,12 @@ def record_order(config: Config):
 
 
 def machine_info() -> Dict[str, Any]:
-    import os
-
     return {"platform": platform.platform(), "machine": platform.machine(),
             "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
             "python": sys.version.split()[0]}
 
 
 def package_versions() -> Dict[str, str]:
-    from importlib import metadata
-
     out = {}
     for pkg in ("mocapbench", "numpy", "scipy", "scikit-learn", "filterpy", "torch"):
         try:

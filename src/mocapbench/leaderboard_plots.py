@@ -9,6 +9,13 @@ from typing import Dict, List
 
 import numpy as np
 
+from mocapbench import plots, tables
+from mocapbench.cache import Cache
+from mocapbench.evaluation import get_dataset
+from mocapbench.headline import cross_noise, headline
+from mocapbench.metrics import metric_info
+from mocapbench.noise import corrupt
+
 
 def _safe(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
@@ -16,11 +23,6 @@ def _safe(text: str) -> str:
 
 def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) -> Dict[str, List[str]]:
     """Write the plots; return {"dataset/noise": [paths relative to the Markdown file]}."""
-    from mocapbench import plots, tables
-    from mocapbench.cache import Cache
-    from mocapbench.headline import cross_noise, headline
-    from mocapbench.metrics import metric_info
-
     out_dir = Path(out_dir)
     rows = tables.summarize(results["records"], columns=cfg.columns)
     made: Dict[str, List[str]] = {}
@@ -66,9 +68,6 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
     fit_of = {r.get("label", r["method"]): r.get("fit_key") for r in results["records"]
               if r["dataset"] == dataset and r["noise"] == noise and r.get("protocol", "blind") == "blind"}
     cache = Cache(cache_root)
-    from mocapbench.evaluation import get_dataset
-    from mocapbench.noise import corrupt
-
     clip = get_dataset(dataset, cfg.dataset_options.get(dataset, {})).clips("test", limit=1)[0]
     sample = corrupt(clip, noise, 0)
     preds = {}

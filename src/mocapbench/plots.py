@@ -11,14 +11,17 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
+from mocapbench.datasets.representation import relative_positions
 from mocapbench.io import write_atomic
+from mocapbench.metrics import metric_info
+from mocapbench.tables import metric_header
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # loaded on the first plot only: slow to import, and the CLI starts without it
 
     matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # as above
 
     return plt
 
@@ -31,10 +34,6 @@ def _save(fig, path: Path) -> Path:
 
 def plot_bars(rows: Sequence[dict], path: Path, title: str = "") -> Path:
     """One panel per metric: each method's mean with its 95% interval."""
-    from mocapbench.metrics import metric_info
-
-    from .tables import metric_header
-
     plt = _plt()
     rows = list(rows)
     metrics = list(rows[0]["stats"])
@@ -114,7 +113,7 @@ def plot_cross_noise(table: Dict[tuple, float], fit_noises: Sequence[str], tests
                      unit: str, path: Path, title: str = "") -> Path:
     """A heat map: rows the fit (tuning) noise, columns the test condition, cells the metric
     (log colour scale), each cell labelled with its value."""
-    from matplotlib.colors import LogNorm
+    from matplotlib.colors import LogNorm  # matplotlib loads lazily: slow to import, plots only
 
     plt = _plt()
     grid = np.array([[table.get((f, t), np.nan) for t in tests] for f in fit_noises], dtype=float)
@@ -175,8 +174,6 @@ def plot_skeletons(clean, noisy, preds: Dict[str, np.ndarray], skeleton, frames:
                    mask: Optional[np.ndarray] = None, title: str = "") -> Path:
     """Figure 9: the chosen frames (rows) for original, noisy and each method (columns); the
     root sits at the origin; joints the noise left unobserved are marked with red crosses."""
-    from mocapbench.datasets.representation import relative_positions
-
     plt = _plt()
     root = skeleton.root
     panels = [("original", clean), ("noisy", noisy)] + list(preds.items())
