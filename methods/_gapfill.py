@@ -35,6 +35,7 @@ from typing import Optional
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
+from scipy.linalg import solveh_banded
 
 from mocapbench.errors import InputError
 
@@ -151,8 +152,6 @@ def smooth_weighted(x: np.ndarray, weights: np.ndarray, cutoff: float, fps: floa
     value there is held, rather than the line the penalty would extrapolate; a joint with
     fewer than two weighted frames is held constant at its one value (left as it is with none).
     """
-    from scipy.linalg import solveh_banded
-
     x = np.asarray(x, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != x.shape[:2] or np.any(w < 0) or not np.all(np.isfinite(w)):

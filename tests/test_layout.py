@@ -17,9 +17,7 @@ FOLDERS = {"src/mocapbench": "mocapbench", "methods": "mocapbench.methods",
 #: platform-only modules, and matplotlib (slow to import, only plotting paths need it).
 LAZY_OK = {"torch", "dask", "pylsl", "playwright", "matplotlib", "pytest", "tomllib", "tomli", "fcntl"}
 #: Modules whose function-level imports are not yet moved to the top or explained.
-NOT_YET_CONVERTED = {
-    "mocapbench.methods._gapfill",
-}
+NOT_YET_CONVERTED: set = set()
 
 
 def _modules():
