@@ -21,7 +21,7 @@ from typing import Any, Callable, ClassVar, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from mocapbench.errors import ParameterError
+from mocapbench.errors import InputError, ParameterError
 from mocapbench.registry import Registry, RegistryError, did_you_mean
 
 #: Built-ins: every public module of mocapbench.methods except the tooling (this module, the
@@ -146,6 +146,18 @@ class FunctionMethod(Method):
 
     def denoise(self, noisy, mask, skeleton, fps):
         return self.func(noisy, mask, skeleton, fps, **self.params)
+
+
+def check_frame(frame, mask, n_joints: int):
+    """One frame of a stream as float64 (J, 3) and its (J,) bool mask, or an InputError: the
+    shared input check of the methods' per-frame steppers."""
+    x = np.asarray(frame, dtype=np.float64)
+    m = np.asarray(mask, dtype=bool)
+    if x.shape != (n_joints, 3) or m.shape != (n_joints,):
+        raise InputError(f"a frame must be ({n_joints}, 3) with a ({n_joints},) mask, got {x.shape} and {m.shape}")
+    if not np.all(np.isfinite(x[m])):
+        raise InputError("the frame has NaN or inf at joints the mask marks observed")
+    return x, m
 
 
 def register_method(name: str, *, causal: Optional[bool] = None, **defaults: Any):

@@ -67,7 +67,7 @@ from mocapbench.errors import InputError
 
 from ._gapfill import crop_edges, fill_gaps, fill_hold, fill_smooth, fill_track, pad_edges, rest_pose
 from ._robust import CausalDetector, detect_outliers
-from .base import Method, register_method
+from .base import Method, check_frame, register_method
 
 #: The design cutoff is clamped to this fraction of the Nyquist frequency.
 MAX_WN = 0.98
@@ -485,12 +485,7 @@ class _CausalStream:
             self.detector.reset()
 
     def step(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        x = np.asarray(frame, dtype=np.float64)
-        mask = np.asarray(mask, dtype=bool)
-        if x.shape != (self.J, 3) or mask.shape != (self.J,):
-            raise InputError(f"a frame must be ({self.J}, 3) with a ({self.J},) mask, got {x.shape} and {mask.shape}")
-        if not np.all(np.isfinite(x[mask])):
-            raise InputError("observed entries contain NaN or inf")
+        x, mask = check_frame(frame, mask, self.J)
         x = np.where(mask[:, None], x, 0.0)
         use = self.detector.step(x, mask) if self.detector is not None else mask.copy()
         observed = mask.copy()

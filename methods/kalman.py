@@ -40,7 +40,7 @@ from mocapbench.errors import InputError, MocapbenchError
 
 from . import _kalman_core as core
 from ._robust import CausalDetector, detect_outliers
-from .base import Method, register_method
+from .base import Method, check_frame, register_method
 
 #: q before any fit: about the median joint of the Bandai-Namco training clips (torso joints
 #: are near 0.05 m^2/s^3, hands up to 3 under ``cv``).
@@ -230,12 +230,7 @@ class _KalmanStream:
             self.detector.reset()
 
     def step(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        frame = np.asarray(frame, dtype=np.float64)
-        mask = np.asarray(mask, dtype=bool)
-        if frame.shape != (self.J, 3) or mask.shape != (self.J,):
-            raise InputError(f"a frame must be ({self.J}, 3) with a ({self.J},) mask, got {frame.shape} and {mask.shape}")
-        if not np.all(np.isfinite(frame[mask])):
-            raise InputError("the frame has NaN or inf at joints the mask marks observed")
+        frame, mask = check_frame(frame, mask, self.J)
         flagged = None
         if self.detector is not None:
             flagged = mask & ~self.detector.step(np.where(mask[:, None], frame, 0.0), mask)
