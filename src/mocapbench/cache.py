@@ -145,16 +145,22 @@ class Cache:
         except OSError:  # a read-only cache: the entry stays a miss for this process
             pass
 
-    # JSON records (scored cells, fit timings)
-    def get_json(self, kind: str, key: str) -> Optional[Any]:
-        """The record, or None when it is missing or fails its check."""
-        path = self._path(kind, key, "json")
+    def _read(self, path) -> Optional[bytes]:
+        """An entry's bytes, or None when it is missing or unreadable (then discarded with a warning)."""
         try:
-            text = path.read_bytes()
+            return path.read_bytes()
         except FileNotFoundError:
             return None
         except OSError as exc:
             self._discard(path, f"unreadable: {exc.strerror or exc}")
+            return None
+
+    # JSON records (scored cells, fit timings)
+    def get_json(self, kind: str, key: str) -> Optional[Any]:
+        """The record, or None when it is missing or fails its check."""
+        path = self._path(kind, key, "json")
+        text = self._read(path)
+        if text is None:
             return None
         try:
             return self._verify_json(kind, text)
@@ -205,13 +211,8 @@ class Cache:
 
     def _read_object(self, kind: str, key: str) -> Optional[memoryview]:
         path = self._path(kind, key, "fit")
-        try:
-            with open(path, "rb") as fh:
-                data = fh.read()
-        except FileNotFoundError:
-            return None
-        except OSError as exc:
-            self._discard(path, f"unreadable: {exc.strerror or exc}")
+        data = self._read(path)
+        if data is None:
             return None
         try:
             return self._verify_object(data)
