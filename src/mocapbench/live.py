@@ -409,7 +409,9 @@ def open_inlet(name: str, timeout: float, *, max_buflen: int = 60):
     if not found:
         return None, None
     inlet = lsl.StreamInlet(found[0], max_buflen=max_buflen, recover=True)
-    return inlet, inlet.info(timeout=max(timeout, 1.0))
+    info = inlet.info(timeout=max(timeout, 1.0))
+    inlet.open_stream(timeout=max(timeout, 1.0))  # subscribe now, not on the first pull: nothing is missed
+    return inlet, info
 
 
 def _sleep_until(deadline: float, clock: Callable[[], float]) -> None:

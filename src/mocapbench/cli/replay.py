@@ -13,6 +13,7 @@ stream`` needs nothing else. ``--wait S`` holds the first frame until a receiver
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 from mocapbench import denoise as dn
@@ -37,6 +38,10 @@ def load_frames(path, *, noise=None, seed: int = 0, units=None):
     return capture, live.replay_world(sample.noisy, sample.mask, 0, world[0, 0])
 
 
+#: seconds between a receiver connecting and the first frame (see ``--wait``)
+SETTLE_S = 0.5
+
+
 def run(args) -> int:
     if not args.rate > 0:
         raise MocapbenchError(f"--rate must be positive, got {args.rate}")
@@ -51,7 +56,10 @@ def run(args) -> int:
           file=sys.stderr)
     if args.wait:
         print(f"replay: waiting up to {args.wait:g} s for a receiver", file=sys.stderr)
-        outlet.wait_for_consumers(args.wait)
+        if outlet.wait_for_consumers(args.wait):
+            # A consumer is counted when it connects, a moment before its data feed is
+            # subscribed: give it that moment, so the first frame is not lost.
+            time.sleep(SETTLE_S)
     try:
         pushed = live.replay(outlet, frames, capture.fps, rate=args.rate, loop=args.loop)
     except KeyboardInterrupt:
