@@ -157,3 +157,19 @@ def test_train_refuses_a_wrong_unit_before_training(tmp_path, capsys):
     assert main(["train", "gru-1x512", "--dataset", str(folder), "--units", "m", "--iterations", "1",
                  "--out", str(tmp_path / "m.pt"), "-q"]) == 2
     assert "with --units m the body is" in capsys.readouterr().err and not (tmp_path / "m.pt").exists()
+
+
+def test_leaderboard_units_apply_to_folder_data_sets(tmp_path, capsys):
+    from mocapbench.cli import build_parser
+    from mocapbench.cli.leaderboard import _config
+    from mocapbench.testing.bvh_samples import cmu_style_bvh
+
+    folder = tmp_path / "caps"
+    folder.mkdir()
+    for seed in range(3):
+        (folder / f"c{seed}.bvh").write_text(cmu_style_bvh(n_frames=30, fps=120, seed=seed))
+    args = build_parser().parse_args(["leaderboard", "--datasets", str(folder), "--units", "cm"])
+    assert _config(args).dataset_options[str(folder)]["units"] == "cm"
+    bad = build_parser().parse_args(["leaderboard", "--datasets", "synthetic", "--units", "cm"])
+    with pytest.raises(MocapbenchError, match="folder of BVH files"):
+        _config(bad)

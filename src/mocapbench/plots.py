@@ -32,6 +32,22 @@ def _save(fig, path: Path) -> Path:
                         overwrite=True)
 
 
+def log_axis_start(means: np.ndarray, lows: np.ndarray, spread: float = 50.0) -> Optional[float]:
+    """Where a log axis should start for bars of ``means`` (with interval lows ``lows``), or
+    None when a linear axis serves: when the positive means span more than ``spread`` times, the
+    axis starts a little below the smallest positive value shown (never at a value of 1e-30
+    that a near-exact method reaches), so the good methods are not squashed to zero."""
+    means = np.asarray(means, dtype=float)
+    positive = means[np.isfinite(means) & (means > 0)]
+    if positive.size < 2 or positive.max() / positive.min() <= spread:
+        return None
+    lows = np.asarray(lows, dtype=float)
+    shown = np.concatenate([positive, lows[np.isfinite(lows) & (lows > 0)]])
+    # Values below a millionth of the largest are drawn at the axis's start rather than stretching it.
+    floor = positive.max() * 1e-6
+    return float(max(shown.min(), floor) / 2.0)
+
+
 def plot_bars(rows: Sequence[dict], path: Path, title: str = "") -> Path:
     """One panel per metric: each method's mean with its 95% interval."""
     plt = _plt()
@@ -53,8 +69,11 @@ def plot_bars(rows: Sequence[dict], path: Path, title: str = "") -> Path:
         ax.set_xlabel(metric_header(m))
         if metric_info(m).get("better") == "one":
             ax.axvline(1.0, color="k", lw=0.8, ls="--")
-        elif np.all(mean > 0) and mean.max() / max(mean.min(), 1e-300) > 50:
-            ax.set_xscale("log")
+        else:
+            left = log_axis_start(mean, lo)
+            if left is not None:  # one row far above the rest (the noisy input, say): a log axis
+                ax.set_xscale("log")
+                ax.set_xlim(left=left)
         ax.grid(axis="x", alpha=0.3)
     for ax in list(axes.flat)[len(metrics):]:
         ax.axis("off")

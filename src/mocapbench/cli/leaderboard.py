@@ -8,11 +8,13 @@ from pathlib import Path
 from mocapbench import gate, leaderboard, tables
 from mocapbench import io as outio
 from mocapbench.config import cache_dir
+from mocapbench.datasets.registry import DATASETS
 from mocapbench.errors import MocapbenchError
 from mocapbench.headline import headline
 from mocapbench.leaderboard import Config
 from mocapbench.leaderboard_plots import make_plots
 from mocapbench.results import label_of, load_results, write_results
+from mocapbench.units import dataset_options
 
 from ._common import MAX_SEEDS, MAX_WORKERS, WHY_SEEDS, WHY_WORKERS, add_data_option, apply_data_option, count
 
@@ -27,6 +29,13 @@ def _config(args):
             setattr(cfg, field, value)
     if args.seeds is not None:
         cfg.seeds = args.seeds
+    if args.units is not None:
+        # Every folder data set of the run reads its files in that unit (checked on each).
+        folders = [d for d in cfg.datasets + ([cfg.train_dataset] if cfg.train_dataset else [])
+                   if d not in DATASETS]
+        options = dataset_options(args.units, *folders) if folders else dataset_options(args.units, *cfg.datasets)
+        for d in folders:
+            cfg.dataset_options[d] = {**cfg.dataset_options.get(d, {}), **options}
     if args.limit is not None:
         cfg.limit = args.limit
     for item in args.checkpoint or []:
@@ -137,6 +146,9 @@ def register(sub) -> None:
     p.add_argument("--noise", nargs="+", help="noise models (override the config)")
     p.add_argument("--seeds", type=count(1, MAX_SEEDS, WHY_SEEDS), help="number of noise seeds")
     p.add_argument("--limit", type=count(1), help="test clips per data set")
+    p.add_argument("--units", "--scale", default=None, metavar="U",
+                   help="units of the folder data sets' files: m, cm, mm, in or metres per file unit "
+                        "(default: detected, with a warning); checked against a person's size")
     p.add_argument("--checkpoint", action="append", metavar="METHOD=CKPT",
                    help="use a trained model for METHOD instead of fitting it (repeatable)")
     p.add_argument("--out", help=f"output folder (default: {DEFAULT_OUT}, or {DEFAULT_OUT}-2, -3, ... "
