@@ -530,7 +530,19 @@ def run_stream(processor: LiveProcessor, inlet, outlet, *, stop: Optional[thread
         for world in processor.finish():
             outlet.push_sample(world.ravel(), pending.popleft() if pending else lsl.local_clock())
         inlet.close_stream()
+        linger(outlet)
     return stats
+
+
+#: seconds an outlet is kept open after its last sample, so receivers get it before it closes
+LINGER_S = 0.5
+
+
+def linger(outlet, seconds: float = LINGER_S) -> None:
+    """Keep ``outlet`` open ``seconds`` longer while it has consumers: LSL sends in the
+    background, and an outlet closed right after its last push can drop that sample."""
+    if outlet.have_consumers():
+        time.sleep(seconds)
 
 
 # -- the record ----------------------------------------------------------------------------

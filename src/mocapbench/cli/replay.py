@@ -62,6 +62,7 @@ def run(args) -> int:
             time.sleep(SETTLE_S)
     try:
         pushed = live.replay(outlet, frames, capture.fps, rate=args.rate, loop=args.loop)
+        live.linger(outlet)  # the last frames reach the receivers before the outlet closes
     except KeyboardInterrupt:
         print("replay: stopped", file=sys.stderr)
         return 0
