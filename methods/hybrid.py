@@ -1,0 +1,186 @@
+"""Hybrid denoisers: keep what is clean, rebuild only what is missing or implausible.
+
+Registered names:
+
+- ``hybrid-causal``: a GRU, the causal outlier detector and the causal fill (each joint's
+  last trusted value); causal, and it streams (:meth:`HybridMethod.stream`);
+- ``hybrid``: a bidirectional GRU, the offline detector and the offline fill (the straight
+  line between a joint's trusted neighbours); offline.
+
+A joint is trusted at a frame when it is observed (the mask) and the shared outlier detector
+(:func:`mocapbench.methods._robust.detect_outliers`, the one the robust filters and Kalman
+smoothers use) does not flag it. A trusted joint's observation is the output, exactly (bit
+for bit: the pass-through is done in float64 on the input array); every other joint is the
+network's estimate, a learned correction to the fill, seen with the whole frame's trusted
+joints, the mask, the flags and how long each joint has gone untrusted
+(:mod:`mocapbench.methods._hybrid_model`). Why this design:
+
+- a learned filter that rewrites every joint (the GRUs, SmoothNet) pays on clean joints for
+  what it gains on corrupted ones, and a mocap frame is mostly clean; the pass-through makes
+  a clean input come out untouched, so the network's whole capacity goes to the entries
+  that need it, and the loss only teaches it there (passed-through entries are constant);
+- the detector is the suite's own, tested one, so the method is learned where learning
+  pays (rebuilding from the body's other joints and the motion so far) and rule-based where
+  a rule is exact (a rigid bone's length, a joint's plausible jump);
+- a GRU carries its state frame to frame, so the causal variant streams at one network step
+  per frame, equal to the whole-clip output; the correction is residual on a fill that the
+  untrained network already returns, so a few minutes of CPU training start from a sound
+  baseline rather than from noise.
+
+What it cannot fix: an observation the detector does not flag passes through with its
+error (small jitter on every joint is never flagged). The detector runs on every training
+window from that window's first frame (in training and validation; ``denoise`` runs it on
+the whole clip).
+
+Training is the GRU's pipeline (:mod:`mocapbench.methods._gru_train`: window sampler,
+on-the-fly corruption, eq. 4 loss on the estimate, Adam with a stepped learning rate,
+validation on whole clips, checkpoints that resume exactly, Ctrl-C saving), with the
+``train-mix`` training noise by default (``mixed`` where it is not registered). Every
+hyperparameter is an ``__init__`` parameter. Trained budgets and scores: the committed
+checkpoints' records, ``bench/checkpoints/hybrid.md``.
+
+Torch is imported lazily (the ``learned`` extra), as for the GRUs.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, Optional
+
+import numpy as np
+
+from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.noise import NOISE
+
+from ._robust import detect_outliers
+from .base import register_method
+from .gru import GRUMethod, _torch
+
+
+class HybridMethod(GRUMethod):
+    """Hybrid denoiser; see the module docstring. Fitted state: ``net_`` and ``meta_``."""
+
+    family = "hybrid"
+    architecture_keys = ("layers", "hidden", "bidirectional")
+    paper_iterations = None
+    default_noise = "train-mix"
+
+    def __init__(self, layers: int = 1, hidden: int = 256, *, bidirectional: bool = False,
+                 iterations: int = 20_000, batch: int = 32, lr: float = 0.002, lr_decay: float = 0.5,
+                 lr_step: int = 5_000, window: int = 60, clip_grad: Optional[float] = 1.0,
+                 vel_weight: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
+                 val_every: int = 500, checkpoint_every: int = 500, device: str = "auto",
+                 checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None):
+        self.layers, self.hidden, self.bidirectional = layers, hidden, bidirectional
+        self.iterations, self.batch, self.lr = iterations, batch, lr
+        self.lr_decay, self.lr_step, self.window = lr_decay, lr_step, window
+        self.clip_grad, self.vel_weight, self.std_floor, self.seed = clip_grad, vel_weight, std_floor, seed
+        self.val_every, self.checkpoint_every = val_every, checkpoint_every
+        self.device, self.checkpoint, self.progress = device, checkpoint, progress
+        self.threads = threads
+
+    # the GRU pipeline's options this family does not offer
+    stateful = False
+    h0_std = 0.0
+
+    @classmethod
+    def conformance_params(cls) -> Dict[str, Any]:
+        """A network of a few units trained a few iterations: the pipeline, fast."""
+        return {"hidden": 8, "iterations": 12, "batch": 8, "window": 16, "lr_step": 6,
+                "val_every": 6, "checkpoint_every": 6, "device": "cpu", "progress": False}
+
+    def training_noise(self, noise: Any = None) -> Any:
+        """``noise``, or ``train-mix`` (``mixed`` where ``train-mix`` is not registered)."""
+        if noise is not None:
+            return noise
+        return self.default_noise if self.default_noise in NOISE else "mixed"
+
+    def _validate(self) -> None:
+        positive = {"layers": self.layers, "hidden": self.hidden, "batch": self.batch,
+                    "lr_step": self.lr_step, "val_every": self.val_every,
+                    "checkpoint_every": self.checkpoint_every}
+        bad = [k for k, v in positive.items() if isinstance(v, bool) or not isinstance(v, int) or v < 1]
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 0:
+            bad.append("iterations")
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 3:
+            bad.append("window")
+        if not self.lr > 0 or not 0 < self.lr_decay <= 1 or not self.std_floor > 0:
+            bad.append("lr/lr_decay/std_floor")
+        if self.clip_grad is not None and not self.clip_grad > 0:
+            bad.append("clip_grad")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
+            bad.append("threads")
+        if isinstance(self.vel_weight, bool) or not isinstance(self.vel_weight, (int, float)) or not self.vel_weight >= 0:
+            bad.append("vel_weight")
+        if bad:
+            raise InputError(f"{type(self).__name__}: bad value for {', '.join(bad)} in {self.get_params()}")
+
+    @staticmethod
+    def describe(arch: Dict[str, Any]) -> str:
+        kind = "offline bidirectional" if arch.get("bidirectional") else "causal"
+        return f"{kind} {arch.get('layers')}x{arch.get('hidden')} hybrid GRU"
+
+    # -- the network --------------------------------------------------------------
+    def _sampler(self, train):
+        from . import _gru_train as tr  # imports torch (the learned extra)
+
+        return tr.WindowSampler(train, self.window)
+
+    def _build(self, n_joints: int, seed: int):
+        torch = _torch()
+
+        from ._hybrid_model import HybridNet  # imports torch (the learned extra)
+
+        with torch.random.fork_rng(devices=[]):  # seed the initial weights, leave global state alone
+            torch.manual_seed(seed)
+            net = HybridNet(n_joints, self.hidden, self.layers, bidirectional=self.bidirectional)
+        detect_on = getattr(self, "_detect_on", None)
+        return net.attach(*detect_on) if detect_on is not None else net
+
+    def train_model(self, train, validation=(), **kwargs) -> "HybridMethod":
+        """As :meth:`GRUMethod.train_model`; the network runs the detector on its training
+        windows and validation clips with the training clips' skeleton and rate."""
+        train = list(train)
+        self._detect_on = (train[0].skeleton, float(train[0].fps)) if train else None
+        try:
+            return super().train_model(train, validation, **kwargs)
+        finally:
+            self._detect_on = None
+
+    # -- inference --------------------------------------------------------------
+    def trusted(self, noisy, mask, skeleton, fps) -> np.ndarray:
+        """(T, J) bool: the entries this method passes through (observed, not flagged)."""
+        mask = np.asarray(mask, dtype=bool)
+        x = np.where(mask[..., None], np.asarray(noisy, dtype=np.float64), 0.0)
+        return mask & np.asarray(detect_outliers(x, mask, skeleton, fps, causal=self.causal), dtype=bool)
+
+    def denoise(self, noisy, mask, skeleton, fps):
+        torch = _torch()
+        net = self._fitted()
+        self._check_skeleton(skeleton, fps)
+        noisy, mask = np.asarray(noisy), np.asarray(mask, dtype=bool)
+        j = skeleton.n_joints
+        if noisy.ndim != 3 or noisy.shape[1:] != (j, 3) or mask.shape != noisy.shape[:2]:
+            raise InputError(f"denoise needs noisy (T, {j}, 3) and mask (T, {j}), got {noisy.shape} and {mask.shape}")
+        trusted = self.trusted(noisy, mask, skeleton, fps)
+        device = net.mean.device
+        x = np.where(mask[..., None], noisy, 0.0)
+        with torch.no_grad():
+            est, _, _ = net(torch.as_tensor(x, dtype=torch.float32, device=device)[None],
+                            torch.as_tensor(mask, device=device)[None],
+                            flags=torch.as_tensor(mask & ~trusted, device=device)[None])
+        return np.where(trusted[..., None], noisy, est[0].double().cpu().numpy())
+
+    def stream(self, skeleton=None, fps=None):
+        """A :class:`~mocapbench.methods._hybrid_model.Stream`: ``step(frame, mask)`` one frame
+        at a time (the detector needs the skeleton and rate: both are required)."""
+        from ._hybrid_model import Stream  # imports torch (the learned extra)
+
+        net = self._fitted()
+        if skeleton is None or fps is None:
+            raise MocapbenchError("a hybrid stream needs the skeleton and the frame rate (its outlier detector reads them)")
+        self._check_skeleton(skeleton, fps)
+        return Stream(net, skeleton, fps, net.mean.device)
+
+
+register_method("hybrid-causal", layers=1, hidden=256, bidirectional=False)(HybridMethod)
+register_method("hybrid", layers=1, hidden=256, bidirectional=True)(HybridMethod)
