@@ -411,15 +411,30 @@ def detect_outliers(
     return refined
 
 
+#: the lag of a joint not yet observed (twice this for its second-latest sample): far
+#: beyond any stream's length, and small enough that adding frames to it stays exact
+_NEVER = float(2 ** 40)
+
+
 class CausalDetector:
     """:func:`detect_outliers` with ``causal=True``, one frame at a time.
 
     ``step(x (J, 3), mask (J,))`` returns the refined mask of that frame, equal to row t of
-    ``detect_outliers(X, M, skeleton, fps, causal=True)`` on the frames stepped so far (its
-    decisions read frames <= t only). The causal tests need a bounded state: each joint's two
-    latest observed samples (the forward extrapolation) and each bone's running counts of
-    observed and canonical-length frames (the bone test's reference); nothing is re-run over
-    past frames. Keyword parameters as :func:`detect_outliers`.
+    ``detect_outliers(X, M, skeleton, fps, causal=True)`` for a clip of three frames or more
+    (its decisions read frames <= t only; on a clip of one or two frames the whole-clip
+    detector runs the bone test without the temporal doubt). The causal tests need a bounded
+    state: each joint's two latest observed samples and how many frames ago they were (the
+    forward extrapolation), and each bone's running counts of observed frames and of those
+    off its canonical length (the bone test's reference); nothing is re-run over past frames.
+    Keyword parameters as :func:`detect_outliers`.
+
+    A live stream calls ``step`` once per frame, and on a skeleton of some 30 joints every
+    numpy call costs about as much as its arithmetic: the per-skeleton index tables are built
+    once here, the frame goes into buffers allocated once, the joints' extrapolation
+    residuals and the bone vectors come out of one gather and one subtraction, and their
+    lengths out of one ``einsum``. The greedy attribution runs only on a frame with a broken
+    bone, in plain Python over its few broken bones, with :func:`_attribute`'s arithmetic and
+    tie-break (so the same decisions).
     """
 
     def __init__(self, skeleton, fps: float, *, bones: bool = True, temporal: bool = True,
@@ -430,52 +445,127 @@ class CausalDetector:
         self.bones, self.temporal = bones and len(skeleton.bones) > 0, temporal
         self.bone_tol, self.jump_tol, self.confirm_tol = bone_tol, jump_tol, confirm_tol
         self.min_agree, self.max_gap_scale = min_agree, max_gap_scale
+        J = self.J = skeleton.n_joints
+        self.root = root = int(skeleton.root)
+        child = np.asarray(skeleton.bones, dtype=np.intp) if self.bones else np.zeros(0, np.intp)
+        par = np.asarray(skeleton.parents, dtype=np.intp)[child]
+        self.canonical = np.asarray(skeleton.bone_lengths, dtype=np.float64)[child]
+        inc = np.zeros((len(child), J))
+        inc[np.arange(len(child)), child] = 1.0
+        inc[np.arange(len(child)), par] = 1.0
+        inc[:, root] = 0.0  # the root is never blamed: it is the origin by definition
+        self.inc = inc
+        # the attribution's tables: each bone's blameable joints, each joint's bones
+        self.ends = [tuple(int(j) for j in (c, p) if j != root) for c, p in zip(child, par)]
+        self.bones_at: List[List[int]] = [[] for _ in range(J)]
+        for k, ends in enumerate(self.ends):
+            for j in ends:
+                self.bones_at[j].append(k)
+        # Source rows of one frame: 0..J-1 the frame, J the origin (the root's position in
+        # the representation, whose own row is a displacement), J+1..2J each joint's
+        # extrapolated line. Rows ia - rows ib: the joints' residuals, then the bones.
+        origin = J
+        self.src = np.zeros((2 * J + 1, 3))
+        self.frame, self.line = self.src[:J], self.src[J + 1:]
+        self.ia = np.concatenate([np.arange(J), child])
+        self.ib = np.concatenate([np.arange(J + 1, 2 * J + 1), np.where(par == root, origin, par)])
+        self.da, self.db = np.empty((len(self.ia), 3)), np.empty((len(self.ia), 3))
+        self.mpad = np.ones(J + 1, dtype=bool)  # the mask, and the origin always observed
+        self.bone_ends = np.stack([child, np.where(par == root, origin, par)])
+        # per bone: observed, then off by more than confirm_tol, bone_tol / 2 and bone_tol
+        self.bone_thr = np.array([-1.0, confirm_tol, bone_tol / 2, bone_tol])[:, None]
+        self.time_thr = np.array([jump_tol / 2, jump_tol])[:, None]  # the doubt, the flag
         self.reset()
 
     def reset(self) -> None:
-        J = self.skeleton.n_joints
         self.t = 0
-        self.last = np.full((2, J), -1, dtype=np.int64)  # frame of the latest and the one before
-        self.last_x = np.zeros((2, J, 3))
-        n_bones = len(self.skeleton.bones)
-        self.n_close = np.zeros(n_bones, dtype=np.int64)
-        self.n_seen = np.zeros(n_bones, dtype=np.int64)
+        self.last_x = np.zeros((2, self.J, 3))  # each joint's latest sample and the one before
+        self.lag = np.array([[_NEVER], [2 * _NEVER]]).repeat(self.J, axis=1)  # their ages in frames
+        self.counts = np.zeros((3, len(self.ia) - self.J), dtype=np.int64)  # per bone: rows 0-2 of bone_thr
+
+    def _attribute(self, broken: np.ndarray, testable: np.ndarray) -> np.ndarray:
+        """(J,) joints blamed for the ``broken`` bones: :func:`_attribute` for one frame.
+
+        The counts of broken bones per joint are kept up to date as bones are taken out
+        (exact: they are small integers) rather than recounted; the score and the
+        tie-break (the lowest joint, as ``np.argmax``) are :func:`_attribute`'s."""
+        degree = np.maximum(testable.astype(np.float64) @ self.inc, 1.0).tolist()
+        left = set(np.flatnonzero(broken).tolist())
+        count = [0.0] * self.J
+        for k in left:
+            for j in self.ends[k]:
+                count[j] += 1.0
+        joints = sorted({j for k in left for j in self.ends[k]})
+        flags = np.zeros(self.J, dtype=bool)
+        while left:
+            best, top = -1, -1.0
+            for j in joints:
+                c = count[j]
+                if c > 0:
+                    score = c + SHARE_WEIGHT * c / degree[j]
+                    if score > top:
+                        best, top = j, score
+            flags[best] = True
+            for k in self.bones_at[best]:
+                if k in left:
+                    left.remove(k)
+                    for j in self.ends[k]:
+                        count[j] -= 1.0
+        return flags
 
     def step(self, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        x = np.where(np.asarray(mask, bool)[:, None], np.asarray(x, dtype=np.float64), 0.0)
         mask = np.asarray(mask, dtype=bool)
-        root, t = int(self.skeleton.root), self.t
+        J = self.J
         testable = mask.copy()
-        if t == 0:
-            testable[root] = False
-        time_flags = np.zeros_like(mask)
-        weak = np.ones_like(mask)
-        b = _Bones(x[None], mask[None], self.skeleton) if self.bones else None
+        if self.t == 0:
+            testable[self.root] = False  # a structural zero, not a sample of the displacement
+        self.frame.fill(0.0)
+        np.copyto(self.frame, x, where=mask[:, None])  # unobserved entries are never read
+        lag1, lag2 = self.lag
+        x1, x2 = self.last_x
+        # the forward line x1 + (x2 - x1) w, as _LineTests computes it
+        line = np.subtract(x2, x1, out=self.line)
+        line *= (lag1 / (lag1 - lag2))[:, None]
+        line += x1
+        np.take(self.src, self.ia, axis=0, out=self.da)
+        np.take(self.src, self.ib, axis=0, out=self.db)
+        d = np.subtract(self.da, self.db, out=self.da)[None]
+        norm = np.sqrt(np.einsum("tbc,tbc->tb", d, d))[0]
+        weak = time_flags = None
         if self.temporal:
-            p1, p2 = self.last
-            ok = p2 >= 0
-            w = (t - p1) / np.where(p2 != p1, p2 - p1, 1)
-            resid = x - (self.last_x[0] + (self.last_x[1] - self.last_x[0]) * w[:, None])
-            scale = np.clip((t - p1) * (t - p2) / 2.0, 1.0, self.max_gap_scale)
-            dist = np.sqrt(np.einsum("jc,jc->j", resid, resid)) / scale
-            time_flags = testable & ok & (dist > self.jump_tol)
-            weak = testable & ok & (dist > self.jump_tol / 2)
-            if self.bones:
-                time_flags &= ~_confirmed(b, mask[None], self.confirm_tol)[0]
-        bone_flags = np.zeros_like(mask)
+            # scale (t - p1)(t - p2) / 2, at least 1 for two earlier samples, capped
+            dist = norm[:J] / np.minimum(lag1 * lag2 / 2.0, self.max_gap_scale)
+            weak, time_flags = (dist > self.time_thr) & (testable & (lag2 < _NEVER))
         if self.bones:
-            close = b.seen & (np.abs(b.length - b.canonical) <= self.bone_tol / 2)
-            self.n_close += close[0]
-            self.n_seen += b.seen[0]
-            usable = self.n_close >= self.min_agree * np.maximum(self.n_seen, 1)
-            bone_flags = _attribute(b, b.canonical, (usable & b.seen[0])[None], self.bone_tol)[0] & weak & mask
-        base = testable  # observed samples are the neighbours (the root's frame-0 zero is not)
-        self.last[1] = np.where(base, self.last[0], self.last[1])
-        self.last_x[1] = np.where(base[:, None], self.last_x[0], self.last_x[1])
-        self.last[0] = np.where(base, t, self.last[0])
-        self.last_x[0] = np.where(base[:, None], x, self.last_x[0])
+            self.mpad[:J] = mask
+            ends = self.mpad[self.bone_ends]
+            seen = ends[0] & ends[1]
+            rows = (np.abs(norm[J:] - self.canonical) > self.bone_thr) & seen
+            self.counts += rows[:3]
+            if time_flags is not None and np.count_nonzero(time_flags):
+                n_seen, n_off = rows[:2] @ self.inc
+                time_flags &= (n_seen == 0) | (n_off > 0)  # not confirmed by every bone
+            # the reference is usable where min_agree of the observed frames were close to it
+            n_seen = self.counts[0]
+            usable = seen & ((n_seen - self.counts[2]) >= self.min_agree * np.maximum(n_seen, 1))
+            broken = usable & rows[3]
+        refined = mask if time_flags is None else np.greater(mask, time_flags)  # mask & ~flags
+        if self.bones and np.count_nonzero(broken) and (weak is None or np.count_nonzero(weak)):
+            blamed = self._attribute(broken, usable)
+            if weak is not None:
+                blamed &= weak
+            refined = np.greater(refined, blamed)
+        elif refined is mask:
+            refined = mask.copy()
+        # the observed samples are the joints' next neighbours
+        tcol = testable[:, None]
+        np.copyto(self.last_x[1], self.last_x[0], where=tcol)
+        np.copyto(self.last_x[0], self.frame, where=tcol)
+        np.copyto(self.lag[1], self.lag[0], where=testable)
+        np.copyto(self.lag[0], 0.0, where=testable)
+        self.lag += 1.0
         self.t += 1
-        return mask & ~time_flags & ~bone_flags
+        return refined
 
 
 __all__ = [

@@ -232,10 +232,11 @@ class _KalmanStream:
     def step(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
         frame, mask = check_frame(frame, mask, self.J)
         flagged = None
-        if self.detector is not None:
-            flagged = mask & ~self.detector.step(np.where(mask[:, None], frame, 0.0), mask)
-        m = mask.copy()
+        if self.detector is not None:  # it reads observed entries only
+            flagged = np.greater(mask, self.detector.step(frame, mask))  # mask & ~refined
+        m = mask
         if self.t == 0:
+            m = mask.copy()
             m[self.root] = False  # frame 0's displacement is a placeholder, not a measurement
         out = self.filter.step(frame, m, flagged)
         if self.t == 0:
