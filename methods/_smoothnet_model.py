@@ -36,6 +36,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from mocapbench._optional import require
+from mocapbench.errors import InputError, MocapbenchError
 
 torch = require("torch", extra="learned", purpose="the learned methods")
 nn = torch.nn
@@ -135,3 +136,54 @@ class SmoothNet(nn.Module):
             src = torch.where(src >= 0, src, torch.where(after < t, after, torch.full_like(after, -1)))
         held = torch.gather(x, 1, src.clamp(min=0).unsqueeze(-1).expand(b, t, j, 3))
         return torch.where((src >= 0).unsqueeze(-1), held, self.mean.reshape(j, 3))
+
+
+class Stream:
+    """A causal SmoothNet frame by frame, as a live system runs it: ``step(frame (J, 3), mask
+    (J,))`` returns the estimate (J, 3) of that frame, equal to that frame of
+    :meth:`SmoothNet.whole_clip` on the frames stepped so far; ``reset()`` starts a new clip.
+
+    The last ``window`` frames and their flags sit in a ring buffer written twice (slots ``k``
+    and ``k + window``), so the window ending at the current frame is always one contiguous
+    slice, in time order, with no copy. The first frame fills the whole buffer: before
+    ``window`` frames have come, the window is padded with the first frame, as the whole
+    clip's edge padding does. Each joint's last observed value is carried, the centre of a
+    channel with no observation in its window (the training mean before its first one).
+    """
+
+    def __init__(self, net: SmoothNet, device):
+        if not net.causal:
+            raise MocapbenchError("a centred SmoothNet estimates each frame from later frames too: it cannot stream")
+        self.net, self.device = net.eval(), device
+        j, w = net.n_joints, net.window
+        self._x = torch.zeros((2 * w, j, 3), dtype=torch.float32, device=device)
+        self._m = torch.zeros((2 * w, j), dtype=torch.bool, device=device)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = 0
+        self._held = self.net.mean.reshape(self.net.n_joints, 3).detach().clone().to(self.device)
+
+    @torch.no_grad()
+    def step(self, frame, mask=None) -> np.ndarray:
+        j, w = self.net.n_joints, self.net.window
+        x = np.asarray(frame, dtype=np.float32)
+        if x.shape != (j, 3):
+            raise InputError(f"a frame must have shape ({j}, 3), got {x.shape}")
+        m = np.ones(j, bool) if mask is None else np.asarray(mask, dtype=bool)
+        if m.shape != (j,):
+            raise InputError(f"a mask must have shape ({j},), got {m.shape}")
+        xt = torch.from_numpy(x).to(self.device)
+        mt = torch.from_numpy(m).to(self.device)
+        k = self.t % w
+        if self.t == 0:  # edge padding: the first frame stands in for the frames before it
+            self._x[:] = xt
+            self._m[:] = mt
+        else:
+            self._x[k] = self._x[k + w] = xt
+            self._m[k] = self._m[k + w] = mt
+        self._held = torch.where(mt.unsqueeze(-1), xt, self._held)
+        self.t += 1
+        est, _, _ = self.net(self._x[None, k + 1:k + 1 + w], self._m[None, k + 1:k + 1 + w],
+                             fallback=self._held[None])
+        return est[0, 0].double().cpu().numpy()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import register_method
+from .base import check_frame, register_method
 
 
 @register_method("identity", causal=True)
@@ -12,6 +12,24 @@ def identity(noisy, mask, skeleton, fps):
     """The noisy input as a system with no denoiser reports it, unobserved joints at zero
     (as the thesis's data has them): the leaderboard's 'noise' row."""
     return np.where(np.asarray(mask, dtype=bool)[..., None], noisy, 0.0)
+
+
+class _IdentityStream:
+    """``identity`` one frame at a time: the frame, unobserved joints at zero."""
+
+    def __init__(self, skeleton, fps: float):
+        self.J = skeleton.n_joints
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, frame: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        frame, mask = check_frame(frame, mask, self.J)
+        return np.where(mask[:, None], frame, 0.0)
+
+
+#: the per-frame stepper of live mode: a plain function's ``stream(skeleton, fps, **params)``
+identity.stream = _IdentityStream
 
 
 def fill_linear(x: np.ndarray, mask: np.ndarray) -> np.ndarray:

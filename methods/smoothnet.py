@@ -172,8 +172,17 @@ class SmoothNetMethod(GRUMethod):
         return est[0].double().cpu().numpy()
 
     def stream(self, skeleton=None, fps=None):
-        raise MocapbenchError("SmoothNet serves whole clips; a causal SmoothNet's output at a frame "
-                              "is its denoise() of the clip up to that frame")
+        """A :class:`~mocapbench.methods._smoothnet_model.Stream` (causal SmoothNets only):
+        ``step(frame, mask)`` one frame at a time, equal to ``denoise`` frame by frame."""
+        if self.centred:
+            raise MocapbenchError(f"{type(self).__name__}: a centred window reads later frames, so it cannot "
+                                  f"stream (use a smoothnet-causal-* model, or a look-ahead)")
+        from ._smoothnet_model import Stream  # imports torch (the learned extra)
+
+        net = self._fitted()
+        if skeleton is not None:
+            self._check_skeleton(skeleton, fps)
+        return Stream(net, net.mean.device)
 
 
 for _w in WINDOWS:

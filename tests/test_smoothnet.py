@@ -88,7 +88,7 @@ def test_bad_parameters_are_input_errors():
             tiny(**bad).fit(TRAIN, VAL, noise="paper")
     with pytest.raises(MocapbenchError, match="not trained"):
         tiny().denoise(*toy_sample(0)[1:], toy_skeleton(), FPS)
-    with pytest.raises(MocapbenchError, match="whole clips"):
+    with pytest.raises(MocapbenchError, match="not trained"):
         tiny().stream()
 
 

@@ -6,8 +6,9 @@ Three layers, each usable on its own:
     The per-frame API in the benchmark representation: ``step(frame (J, 3), mask (J,)) ->
     (J, 3)`` and ``reset()``. A causal method streams through its own ``stream(skeleton,
     fps)`` stepper (``kalman-causal``, ``butterworth-causal``, ``one-euro``, ``pca``, the
-    causal GRUs, and chains of them), which equals the method's whole-clip ``denoise`` on the
-    frames stepped so far. An offline method is refused, or runs with a declared look-ahead of
+    causal GRUs, ``smoothnet-causal-*``, ``identity``, and chains of them; a plain function
+    registered as a method carries it as its ``stream`` attribute), which equals the
+    method's whole-clip ``denoise`` on the frames stepped so far. An offline method is refused, or runs with a declared look-ahead of
     N frames (``lookahead=N``): each step then returns the estimate of the frame N steps back,
     from ``denoise`` on a sliding window of the last ``history + N + 1`` frames (that is an
     approximation of the whole-clip result, not equal to it; its latency is N frame periods
@@ -50,7 +51,7 @@ from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.errors import InputError, MocapbenchError, ParameterError
 from mocapbench.methods._gapfill import rest_pose
-from mocapbench.methods.base import Chain
+from mocapbench.methods.base import Chain, FunctionMethod
 
 #: history kept by a look-ahead run before the frames it looks ahead to
 LOOKAHEAD_HISTORY = 120
@@ -117,6 +118,18 @@ class _LookaheadStepper:
         return [self._estimate(back) for back in range(n - 1, -1, -1)]
 
 
+def _stream_factory(method) -> Optional[Callable]:
+    """``method.stream``; for a plain function registered as a method, its function's own
+    ``stream(skeleton, fps, **params)`` attribute; None when there is neither."""
+    stream = getattr(method, "stream", None)
+    if stream is None and isinstance(method, FunctionMethod):
+        own = getattr(method.func, "stream", None)
+        if own is not None:
+            params = dict(method.params)
+            return lambda skeleton, fps: own(skeleton, fps, **params)
+    return stream
+
+
 def _stepper(method, skeleton, fps: float, lookahead: int, history: int):
     label = getattr(method, "name", "") or getattr(getattr(method, "func", None), "__name__", "") or type(method).__name__
     if method.causal:
@@ -124,7 +137,7 @@ def _stepper(method, skeleton, fps: float, lookahead: int, history: int):
             raise ParameterError(f"{label} is causal: it streams with no look-ahead (drop --lookahead)")
         if isinstance(method, Chain):
             return _ChainStepper([_stepper(s, skeleton, fps, 0, history) for s in method.stages])
-        stream = getattr(method, "stream", None)
+        stream = _stream_factory(method)
         if stream is None:
             raise NotStreamableError(f"{label} is causal but has no frame-by-frame stepper yet: it cannot stream")
         return stream(skeleton, fps)
