@@ -68,7 +68,7 @@ def _rerun(root, cfg):
 
 
 def _metrics(results):
-    return [(r["method"], r["seed"], r["metrics"]) for r in results["records"]]
+    return [(r.method, r.seed, r.metrics) for r in results.records]
 
 
 def _fit_path(root, fits, method="butterworth") -> Path:
@@ -89,7 +89,7 @@ def test_a_planted_pickle_in_place_of_a_fit_never_runs_and_is_refitted(run_once,
     path.write_bytes(_payload(marker))
     again, warned = _rerun(root, cfg)
     assert not marker.exists()
-    assert again["run"]["fits_run"] == 1
+    assert again.header.run["fits_run"] == 1
     assert len(warned) == 1 and str(path) in warned[0] and "header" in warned[0]
     assert Cache(root).has_object("fits", path.stem)  # refitted and stored as data
 
@@ -112,7 +112,7 @@ def test_an_npz_with_a_pickled_object_and_a_valid_hash_never_runs(run_once, tmp_
             Cache(root).get_object("fits", path.stem)
     assert not marker.exists() and not path.exists()
     again, _ = _rerun(root, cfg)
-    assert not marker.exists() and again["run"]["fits_run"] == 1
+    assert not marker.exists() and again.header.run["fits_run"] == 1
     model = Cache(root).get_object("fits", path.stem)
     assert type(model).__name__ == "Butterworth"
 
@@ -125,7 +125,7 @@ def test_a_legacy_pickle_beside_a_fit_is_never_read(run_once, tmp_path):
     legacy = path.with_suffix(".pkl")
     legacy.write_bytes(_payload(marker))
     again, warned = _rerun(root, cfg)
-    assert not marker.exists() and again["run"]["fits_run"] == 1 and not warned
+    assert not marker.exists() and again.header.run["fits_run"] == 1 and not warned
     assert not legacy.exists()  # replaced by the fit stored as data
 
 
@@ -167,7 +167,7 @@ def test_a_truncated_fit_warns_and_is_refitted(run_once):
     path.write_bytes(data[: len(data) // 2])
     again, warned = _rerun(root, cfg)
     assert len(warned) == 1 and str(path) in warned[0] and "truncated" in warned[0]
-    assert again["run"]["fits_run"] == 1 and again["run"]["cells_run"] == 0
+    assert again.header.run["fits_run"] == 1 and again.header.run["cells_run"] == 0
     assert path.read_bytes() == data  # the same fit, stored again
     assert _metrics(again) == _metrics(first)
 
@@ -178,7 +178,7 @@ def test_an_empty_cell_is_recomputed(run_once):
     path.write_text("{}")
     again, warned = _rerun(root, cfg)
     assert len(warned) == 1 and str(path) in warned[0] and "no content hash" in warned[0]
-    assert again["run"]["cells_run"] == 1
+    assert again.header.run["cells_run"] == 1
     assert _metrics(again) == _metrics(first)
 
 
@@ -191,10 +191,10 @@ def test_edited_metrics_in_a_cell_are_detected_and_recomputed(run_once):
     path.write_text(json.dumps(entry))
     again, warned = _rerun(root, cfg)
     assert len(warned) == 1 and str(path) in warned[0] and "SHA-256" in warned[0]
-    assert again["run"]["cells_run"] == 1
+    assert again.header.run["cells_run"] == 1
     cell = cells[0]
-    rec = next(r for r in again["records"] if all(r[k] == cell[k] for k in ("method", "noise", "seed")))
-    assert rec["metrics"]["mse"] == true_mse
+    rec = next(r for r in again.records if (r.method, r.noise, r.seed) == (cell["method"], cell["noise"], cell["seed"]))
+    assert rec.metrics["mse"] == true_mse
     assert _metrics(again) == _metrics(first)
 
 

@@ -394,13 +394,13 @@ def test_leaderboard_records_and_footnotes_the_training(tmp_path):
     cfg = leaderboard.Config(datasets=["test-gru-toy"], noise=["paper", "jitter"], methods=["gru-1x512"],
                              seeds=1, params={"gru-1x512": {"checkpoint": str(ckpt), "hidden": 8, "device": "cpu"}})
     results = leaderboard.run(cfg, str(tmp_path / "cache"), executor="serial", progress=False)
-    gru = [r for r in results["records"] if r["method"] == "gru-1x512"]
-    assert [r["noise"] for r in gru] == ["paper", "jitter"]
+    gru = [r for r in results.records if r.method == "gru-1x512"]
+    assert [r.noise for r in gru] == ["paper", "jitter"]
     for r in gru:  # the fit loads the checkpoint whatever the noise: its record says so
-        assert r["training"]["noise"] == "paper" and r["training"]["iterations_done"] == 6
-        assert r["training"]["note"].endswith("trained on paper noise")
+        assert r.training["noise"] == "paper" and r.training["iterations_done"] == 6
+        assert r.training["note"].endswith("trained on paper noise")
     text = tables.markdown(results)
-    assert "| gru-1x512 ¹ |" in text and f"- gru-1x512: {gru[0]['training']['note']}" in text
+    assert "| gru-1x512 ¹ |" in text and f"- gru-1x512: {gru[0].training['note']}" in text
 
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 from mocapbench import gate, leaderboard, tables
 from mocapbench.cli import main
 from mocapbench.leaderboard import Config
-from mocapbench.results import dumps, load_results
+from mocapbench.results import SCHEMA, dumps, load_results
 
 REF = "butterworth[cutoff=6.0]"  # the headline's fixed reference row, added to every run
 
@@ -47,44 +47,46 @@ def first_run(run_dir):
 
 
 def test_results_schema(first_run):
-    assert first_run["schema"] == 2
-    recs = first_run["records"]
-    assert {(r["label"], r["seed"]) for r in recs} == {(m, s) for m in ("identity", "linear-fill", REF) for s in (0, 1)}
+    assert first_run.header.schema == SCHEMA and first_run.header.run["cells"] == 6
+    recs = first_run.records
+    assert {(r.label, r.seed) for r in recs} == {(m, s) for m in ("identity", "linear-fill", REF) for s in (0, 1)}
     for r in recs:
-        for key in ("protocol", "method", "label", "params", "dataset", "train_dataset", "noise", "scenario",
-                    "severity", "fit_noise", "seed", "causal", "fps", "metrics", "tuned"):
-            assert key in r
-        assert {"mse", "ble", "grad"} <= set(r["metrics"])
+        assert list(r.to_dict()) == ["protocol", "method", "label", "params", "dataset", "train_dataset", "noise",
+                                     "scenario", "severity", "fit_noise", "seed", "causal", "fps", "frames",
+                                     "fit_seconds", "fit_key", "tuned", "metrics", "clips"]
+        assert (r.scenario, r.severity) == ("paper", None) and r.frames > 0 and r.fit_seconds >= 0
+        assert {"mse", "ble", "grad"} <= set(r.metrics)
         # the record's mean is the mean over its clips, each counting once
-        assert r["metrics"]["mse"] == pytest.approx(np.mean([c["mse"] for c in r["clips"].values()]))
-    ident = {r["seed"]: r for r in recs if r["method"] == "identity"}
-    fill = {r["seed"]: r for r in recs if r["method"] == "linear-fill"}
-    assert ident[0]["causal"] and not fill[0]["causal"]
-    assert fill[0]["metrics"]["mse"] < ident[0]["metrics"]["mse"]  # filling zeros beats leaving them
-    ref = [r for r in recs if r["label"] == REF][0]
-    assert ref["params"] == {"cutoff": 6.0} and ref["tuned"] == {}  # the reference is never tuned
-    assert {r["protocol"] for r in recs} == {"blind"} and {r["fit_noise"] for r in recs} == {"train-mix"}
+        assert r.metrics["mse"] == pytest.approx(np.mean([c["mse"] for c in r.clips.values()]))
+    ident = {r.seed: r for r in recs if r.method == "identity"}
+    fill = {r.seed: r for r in recs if r.method == "linear-fill"}
+    assert ident[0].causal and not fill[0].causal
+    assert fill[0].metrics["mse"] < ident[0].metrics["mse"]  # filling zeros beats leaving them
+    ref = [r for r in recs if r.label == REF][0]
+    assert ref.params == {"cutoff": 6.0} and ref.tuned == {}  # the reference is never tuned
+    assert {r.protocol for r in recs} == {"blind"} and {r.fit_noise for r in recs} == {"train-mix"}
     # The frames/s column comes from a timing pass of its own, one row at a time.
-    timed = first_run["timing"]["rows"]["synthetic"]
+    timing = first_run.header.timing
+    timed = timing["rows"]["synthetic"]
     assert set(timed) == {"identity", "linear-fill", REF} and all(v > 0 for v in timed.values())
-    assert "median of 3 passes after a warm-up" in first_run["timing"]["how"]
-    assert first_run["timing"]["how"] in tables.markdown(first_run)
+    assert "median of 3 passes after a warm-up" in timing["how"]
+    assert timing["how"] in tables.markdown(first_run)
 
 
 def test_results_round_trip_as_json_lines(first_run, tmp_path):
     path = tmp_path / "results.jsonl"
     path.write_text(dumps(first_run))
     lines = path.read_text().splitlines()
-    assert len(lines) == 1 + len(first_run["records"])  # a header, then one record per line
+    assert len(lines) == 1 + len(first_run.records)  # a header, then one record per line
     back = load_results(path)
-    assert back["records"] == json.loads(json.dumps(first_run["records"]))
-    assert back["schema"] == 2 and back["config"] == first_run["config"]
+    assert back == first_run
+    assert dumps(back) == path.read_text()
 
 
 def test_second_run_comes_from_cache_and_new_method_runs_alone(first_run, run_dir):
     again = leaderboard.run(small_config(), str(run_dir / "cache"), executor="serial", progress=False)
-    assert again["run"]["cells_run"] == 0 and again["run"]["fits_run"] == 0
-    assert [r["metrics"] for r in again["records"]] == [r["metrics"] for r in first_run["records"]]
+    assert again.header.run["cells_run"] == 0 and again.header.run["fits_run"] == 0
+    assert again.records == first_run.records
     from mocapbench.methods import METHODS, register_method
 
     register_method("test-hold", causal=True)(_half)
@@ -93,20 +95,20 @@ def test_second_run_comes_from_cache_and_new_method_runs_alone(first_run, run_di
                                executor="serial", progress=False)
     finally:
         METHODS._items.pop("test-hold")
-    assert more["run"]["fits_run"] == 1 and more["run"]["cells_run"] == 2
+    assert more.header.run["fits_run"] == 1 and more.header.run["cells_run"] == 2
 
 
 def test_interrupted_run_resumes_from_cache(first_run, run_dir):
     _, cells = leaderboard.plan(small_config(), str(run_dir / "cache"))
     (run_dir / "cache" / "cells" / f"{cells[-1]['key']}.json").unlink()  # as if stopped before it
     again = leaderboard.run(small_config(), str(run_dir / "cache"), executor="serial", progress=False)
-    assert again["run"]["cells_run"] == 1
+    assert again.header.run["cells_run"] == 1
 
 
 def test_dask_local_cluster_gives_the_same_numbers(first_run, tmp_path):
     pytest.importorskip("dask.distributed")
     out = leaderboard.run(small_config(), str(tmp_path / "cache"), executor="dask", workers=1, progress=False)
-    by_key = lambda res: {(r["label"], r["seed"]): r["metrics"] for r in res["records"]}  # noqa: E731
+    by_key = lambda res: {(r.label, r.seed): r.metrics for r in res.records}  # noqa: E731
     assert by_key(out) == by_key(first_run)
 
 
@@ -131,11 +133,10 @@ def test_markdown_table(first_run):
 
 
 def _worsen(results, method, metric, factor):
-    out = json.loads(json.dumps(results))
-    for r in out["records"]:
-        if r["label"] == method:
-            r["metrics"][metric] *= factor
-    return out
+    def worse(r):
+        return replace(r, metrics={**r.metrics, metric: r.metrics[metric] * factor}) if r.label == method else r
+
+    return replace(results, records=[worse(r) for r in results.records])
 
 
 def test_gate_passes_on_itself_and_fails_on_a_planted_regression(first_run):
@@ -160,14 +161,14 @@ def test_gate_grad_ratio_is_judged_by_distance_from_one():
 
 
 def test_gate_fails_on_missing_method_or_metric(first_run):
-    no_method = json.loads(json.dumps(first_run))
-    no_method["records"] = [r for r in no_method["records"] if r["method"] != "linear-fill"]
+    no_method = replace(first_run, records=[r for r in first_run.records if r.method != "linear-fill"])
     rows, failed = gate.compare(no_method, first_run)
     assert failed and ("blind", "synthetic", "paper", "linear-fill", "*", None, None, "missing method") in rows
-    no_metric = json.loads(json.dumps(first_run))
-    for r in no_metric["records"]:
-        r["metrics"].pop("ble")
-    assert gate.compare(no_metric, first_run)[1]
+    no_metric = replace(first_run, records=[replace(r, metrics={m: v for m, v in r.metrics.items() if m != "ble"})
+                                            for r in first_run.records])
+    rows, failed = gate.compare(no_metric, first_run)
+    assert failed and ("blind", "synthetic", "paper", "linear-fill", "ble", pytest.approx(
+        gate.means(first_run)[("blind", "synthetic", "paper", "linear-fill")]["ble"]), None, "missing metric") in rows
 
 
 def test_check_cli_exit_codes_and_update(first_run, tmp_path, capsys):

@@ -19,6 +19,7 @@ from mocapbench.methods import METHODS, Method, register_method
 from mocapbench.methods.conformance import CHECKS, check_method, parametrize_with_checks
 from mocapbench.noise import corrupt, create_noise
 from mocapbench.noise.severity import SEVERITIES, TrainingMix, conditions, parse
+from mocapbench.results import Record
 
 SMALL = {"synthetic": {"n_clips": 6, "seconds": 2.0}}
 
@@ -144,8 +145,8 @@ def test_blind_fits_once_on_the_training_noise_and_oracle_per_condition(tmp_path
 
 # -- the headline ----------------------------------------------------------------------------------------------
 def _record(label, noise, value, causal=False, protocol="blind"):
-    return {"protocol": protocol, "dataset": "d", "noise": noise, "label": label, "method": label.split("[")[0],
-            "seed": 0, "causal": causal, "metrics": {"wmpjpe": value}}
+    return Record(protocol=protocol, dataset="d", noise=noise, label=label, method=label.split("[")[0],
+                  seed=0, causal=causal, metrics={"wmpjpe": value})
 
 
 def test_mce_hand_worked():
@@ -180,13 +181,13 @@ def test_a_sliding_root_ranks_last_in_the_headline(tmp_path):
         res = leaderboard.run(cfg, str(tmp_path / "c"), executor="serial", progress=False)
     finally:
         METHODS._items.pop("test-slide")
-    rows = [h for h in headline(res["records"], "wmpjpe", cfg.reference_label(),
-                                {r["label"]: r["causal"] for r in res["records"]}) if not h["causal"]]
+    rows = [h for h in headline(res.records, "wmpjpe", cfg.reference_label(),
+                                {r.label: r.causal for r in res.records}) if not h["causal"]]
     assert max(rows, key=lambda r: r["mce"])["label"] == "test-slide"
-    slide = [r for r in res["records"] if r["label"] == "test-slide" and r["noise"] == "gaps@2"][0]
-    fill = [r for r in res["records"] if r["label"] == "linear-fill" and r["noise"] == "gaps@2"][0]
-    assert slide["metrics"]["mpjpe"] == pytest.approx(fill["metrics"]["mpjpe"])  # blind to the slide
-    assert slide["metrics"]["drift_final"] > 100 * max(fill["metrics"]["drift_final"], 1.0)
+    slide = [r for r in res.records if r.label == "test-slide" and r.noise == "gaps@2"][0]
+    fill = [r for r in res.records if r.label == "linear-fill" and r.noise == "gaps@2"][0]
+    assert slide.metrics["mpjpe"] == pytest.approx(fill.metrics["mpjpe"])  # blind to the slide
+    assert slide.metrics["drift_final"] > 100 * max(fill.metrics["drift_final"], 1.0)
 
 
 # -- registry metadata and conformance over the registry ----------------------------------------------

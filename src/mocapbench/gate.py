@@ -9,26 +9,25 @@ silently changed method turns the gate red even when the number improved.
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Any, Dict, List, Tuple
+from typing import Dict, List
 
 import numpy as np
 
 from mocapbench.metrics import METRICS, badness
-from mocapbench.results import identity
+from mocapbench.results import Identity as Key
+from mocapbench.results import Results
 
-Key = Tuple[str, str, str, str]
 
-
-def means(results: Dict[str, Any]) -> Dict[Key, Dict[str, float]]:
+def means(results: Results) -> Dict[Key, Dict[str, float]]:
     """Each (protocol, data set, condition, row)'s mean of every metric over seeds."""
     acc: Dict[Key, Dict[str, List[float]]] = defaultdict(lambda: defaultdict(list))
-    for r in results["records"]:
-        for m, v in r["metrics"].items():
-            acc[identity(r)][m].append(v)
+    for r in results.records:
+        for m, v in r.metrics.items():
+            acc[r.identity][m].append(v)
     return {k: {m: float(np.mean(v)) for m, v in d.items()} for k, d in acc.items()}
 
 
-def compare(results, baseline, rtol: float = 0.05, atol: float = 1e-12, two_sided: bool = False):
+def compare(results: Results, baseline: Results, rtol: float = 0.05, atol: float = 1e-12, two_sided: bool = False):
     new, old = means(results), means(baseline)
     rows, failed = [], False
     for key in sorted(set(old) | set(new)):
@@ -79,9 +78,7 @@ def format_rows(rows, only_moved: bool = True) -> str:
     return "\n".join(lines)
 
 
-def baseline_of(results: Dict[str, Any]) -> Dict[str, Any]:
-    """What a baseline keeps: the records' identities and mean metrics (no per-clip detail)."""
-    keep = ("protocol", "method", "label", "params", "dataset", "train_dataset", "noise", "seed", "causal",
-            "metrics")
-    return {"created": results.get("created"), "versions": results.get("versions"),
-            "records": [{k: r.get(k) for k in keep} for r in results["records"]]}
+def baseline_of(results: Results) -> Results:
+    """What a baseline keeps: the records' identities and mean metrics, no per-clip detail
+    (:meth:`mocapbench.results.Results.summary`)."""
+    return results.summary()

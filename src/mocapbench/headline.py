@@ -19,18 +19,19 @@ import numpy as np
 
 from mocapbench.metrics import badness
 from mocapbench.noise import base_name
+from mocapbench.results import Record
 
 Row = Tuple[str, str, str]  # (protocol, dataset, label)
 
 
-def condition_means(records: Sequence[Dict[str, Any]], metric: str) -> "OrderedDict[Row, Dict[str, float]]":
+def condition_means(records: Sequence[Record], metric: str) -> "OrderedDict[Row, Dict[str, float]]":
     """{(protocol, dataset, label): {condition: mean of ``metric`` over seeds and clips}}."""
     acc: Dict[Row, Dict[str, List[float]]] = OrderedDict()
     for r in records:
-        if metric not in r["metrics"] or r.get("protocol") == "cross":
+        if metric not in r.metrics or r.protocol == "cross":
             continue
-        key = (r.get("protocol", "blind"), r["dataset"], r.get("label", r["method"]))
-        acc.setdefault(key, defaultdict(list))[r["noise"]].append(r["metrics"][metric])
+        key = (r.protocol, r.dataset, r.label)
+        acc.setdefault(key, defaultdict(list))[r.noise].append(r.metrics[metric])
     return OrderedDict((k, {c: float(np.mean(v)) for c, v in d.items()}) for k, d in acc.items())
 
 
@@ -53,7 +54,7 @@ def corruption_errors(errors: Dict[str, float], reference: Dict[str, float]) -> 
     return {s: num[s] / den[s] for s in num if den[s] > 0}
 
 
-def headline(records: Sequence[Dict[str, Any]], metric: str, reference_label: str,
+def headline(records: Sequence[Record], metric: str, reference_label: str,
              causal: Dict[str, bool]) -> List[Dict[str, Any]]:
     """One row per (protocol, dataset, label): ``mce`` (%), ``ce`` per scenario (%), ``clean``
     (the metric on clean input, None when not scored), ``causal``; sorted by protocol, data
@@ -113,14 +114,14 @@ def which_method_when(rows: Sequence[Dict[str, Any]], baseline: Optional[str] = 
     return out
 
 
-def cross_noise(records: Sequence[Dict[str, Any]], metric: str) -> Dict[Tuple[str, str], Dict[Tuple[str, str], float]]:
+def cross_noise(records: Sequence[Record], metric: str) -> Dict[Tuple[str, str], Dict[Tuple[str, str], float]]:
     """{(dataset, label): {(fit noise, test condition): mean metric}} of the cross-noise cells."""
     acc: Dict[Tuple[str, str], Dict[Tuple[str, str], List[float]]] = {}
     for r in records:
-        if r.get("protocol") != "cross" or metric not in r["metrics"]:
+        if r.protocol != "cross" or metric not in r.metrics:
             continue
-        cell = acc.setdefault((r["dataset"], r["label"]), defaultdict(list))
-        cell[(r["fit_noise"], r["noise"])].append(r["metrics"][metric])
+        cell = acc.setdefault((r.dataset, r.label), defaultdict(list))
+        cell[(r.fit_noise, r.noise)].append(r.metrics[metric])
     return {k: {c: float(np.mean(v)) for c, v in d.items()} for k, d in acc.items()}
 
 

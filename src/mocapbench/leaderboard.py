@@ -35,7 +35,7 @@ import platform
 import sys
 import time
 from importlib import metadata
-from typing import Any, Dict, List, Literal, Optional
+from typing import Any, Dict, List, Literal, Optional, Tuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from tqdm import tqdm
@@ -52,7 +52,7 @@ from mocapbench.executors import make_executor
 from mocapbench.methods import METHODS, create_method, list_methods
 from mocapbench.noise import NOISE, base_name, corrupt
 from mocapbench.noise.severity import LEVELS, SCENARIOS, conditions
-from mocapbench.results import SCHEMA, label_of
+from mocapbench.results import Header, Record, Results, label_of
 from mocapbench.tuning import Budget
 
 METRIC_MODULES = ["mocapbench.metrics", "mocapbench.evaluation", "mocapbench.tuning"]
@@ -235,6 +235,7 @@ def fit_job(job: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
+    """Score one cell and cache its record (as JSON: :meth:`Record.to_dict`)."""
     cache = Cache(job["cache"])
     cached = cache.get_json("cells", job["key"])
     if cached is not None:
@@ -243,23 +244,26 @@ def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
     fit_meta = cache.get_json("fits", job["fit_key"]) or {}
     ds = _dataset(job["dataset"], job["dataset_options"])
     out = run_cell(model, ds.clips("test", limit=job["limit"]), job["noise"], job["seed"])
-    scenario, _, level = job["noise"].partition("@")
-    record = {
-        "protocol": job["protocol"], "method": job["method"], "label": job["label"], "params": job["params"],
-        "dataset": job["dataset"], "train_dataset": job["train_dataset"], "noise": job["noise"],
-        "scenario": base_name(job["noise"]) if level != "0" else "clean",
-        "severity": int(level) if level else (0 if base_name(job["noise"]) == "clean" else None),
-        "fit_noise": job["fit_noise"], "seed": job["seed"],
-        "causal": bool(model.causal), "fps": out["fps"], "frames": out["frames"],
-        "fit_seconds": fit_meta.get("fit_seconds"), "fit_key": job["fit_key"],
-        "tuned": _chosen(fit_meta.get("tuning")),
-        "metrics": mean_over_clips(out["clips"]), "clips": out["clips"],
-    }
-    info = _training_info(model)
-    if info is not None:
-        record["training"] = info
+    scenario, severity = condition_of(job["noise"])
+    record = Record(
+        protocol=job["protocol"], method=job["method"], label=job["label"], params=job["params"],
+        dataset=job["dataset"], train_dataset=job["train_dataset"], noise=job["noise"],
+        scenario=scenario, severity=severity, fit_noise=job["fit_noise"], seed=job["seed"],
+        causal=bool(model.causal), fps=out["fps"], frames=out["frames"],
+        fit_seconds=fit_meta.get("fit_seconds"), fit_key=job["fit_key"], tuned=_chosen(fit_meta.get("tuning")),
+        metrics=mean_over_clips(out["clips"]), clips=out["clips"], training=_training_info(model),
+    ).to_dict()
     cache.put_json("cells", job["key"], record)
     return record
+
+
+def condition_of(noise: str) -> Tuple[str, Optional[int]]:
+    """(scenario, severity) of a test condition: ``gaps@3`` is ("gaps", 3), ``clean`` and any
+    ``scenario@0`` are ("clean", 0), and a condition without a level (``paper``) has none."""
+    _, _, level = noise.partition("@")
+    scenario = base_name(noise) if level != "0" else "clean"
+    severity = int(level) if level else (0 if base_name(noise) == "clean" else None)
+    return scenario, severity
 
 
 def _chosen(tuning: Optional[Dict[str, Any]]) -> Dict[str, Any]:
@@ -379,7 +383,9 @@ def _dataset_modules(name: str, options) -> List[str]:
 
 # -- running --------------------------------------------------------------------------
 def run(config: Config, cache_root: str, executor: str = "process", workers: Optional[int] = None,
-        scheduler: Optional[str] = None, progress: bool = True) -> Dict[str, Any]:
+        scheduler: Optional[str] = None, progress: bool = True) -> Results:
+    """Plan, fit and score (what the cache lacks), then time; the results with their records in
+    :func:`record_order`."""
     fits, cells = plan(config, str(cache_root))
     cache = Cache(cache_root)
     todo_fits = [f for f in fits if not cache.has_object("fits", f["key"])]
@@ -387,25 +393,25 @@ def run(config: Config, cache_root: str, executor: str = "process", workers: Opt
     with make_executor(executor, workers=workers, scheduler=scheduler) as ex:
         ex.map_progress(fit_job, todo_fits, desc="fit", progress=progress)
         ex.map_progress(cell_job, todo_cells, desc="score", progress=progress)
-    records = [cache.get_json("cells", c["key"]) for c in cells]
-    missing = [c for c, r in zip(cells, records) if r is None]
+    found = [cache.get_json("cells", c["key"]) for c in cells]
+    missing = [c for c, r in zip(cells, found) if r is None]
     if missing:
         raise MocapbenchError(f"{len(missing)} cells did not complete (first: {missing[0]['method']})")
-    records.sort(key=record_order(config))
+    records = sorted((Record.from_dict(r, where=f"cached cell {c['key']}") for c, r in zip(cells, found)),
+                     key=record_order(config))
     timing = timing_pass(config, records, cache, progress=progress) if config.timing else {}
-    return {
-        "schema": SCHEMA,
-        "created": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "machine": machine_info(),
-        "versions": package_versions(),
-        "config": config.model_dump(mode="json"),
-        "records": records,
-        "timing": timing,
-        "run": {"fits": len(fits), "fits_run": len(todo_fits), "cells": len(cells), "cells_run": len(todo_cells)},
-    }
+    header = Header(
+        created=time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        machine=machine_info(),
+        versions=package_versions(),
+        config=config.model_dump(mode="json"),
+        timing=timing,
+        run={"fits": len(fits), "fits_run": len(todo_fits), "cells": len(cells), "cells_run": len(todo_cells)},
+    )
+    return Results(header, records)
 
 
-def timing_pass(config: Config, records: List[Dict[str, Any]], cache: Cache, progress: bool = False
+def timing_pass(config: Config, records: List[Record], cache: Cache, progress: bool = False
                 ) -> Dict[str, Any]:
     """Each row's denoising throughput, measured on its own: after all scoring, in this one
     process, one row at a time. The row's blind fit (from the cache) denoises whole test clips
@@ -414,8 +420,8 @@ def timing_pass(config: Config, records: List[Dict[str, Any]], cache: Cache, pro
     rows: Dict[str, Dict[str, float]] = {}
     chosen = {}
     for r in records:
-        if r["protocol"] == "blind" and r["seed"] == 0:
-            chosen.setdefault((r["dataset"], r["label"]), r)
+        if r.protocol == "blind" and r.seed == 0:
+            chosen.setdefault((r.dataset, r.label), r)
     for (dataset, label), r in _progress(chosen.items(), progress, "time"):
         clips, frames = [], 0
         for clip in get_dataset(dataset, config.dataset_options.get(dataset, {})).clips("test", limit=config.limit):
@@ -423,9 +429,9 @@ def timing_pass(config: Config, records: List[Dict[str, Any]], cache: Cache, pro
                 break
             clips.append((clip, corrupt(clip, config.timing_condition, 0)))
             frames += clip.n_frames
-        if not clips or not cache.has_object("fits", r["fit_key"]):
+        if not clips or not cache.has_object("fits", r.fit_key):
             continue
-        model = cache.get_object("fits", r["fit_key"])
+        model = cache.get_object("fits", r.fit_key)
 
         def one_pass() -> float:
             start = time.perf_counter()
@@ -454,9 +460,8 @@ def record_order(config: Config):
     tests = config.test_conditions()
     protocols = list(config.protocols) + ["cross"]
 
-    def key(r):
-        return (protocols.index(r["protocol"]), r["dataset"], tests.index(r["noise"]), r["label"],
-                str(r["fit_noise"]), r["seed"])
+    def key(r: Record):
+        return (protocols.index(r.protocol), r.dataset, tests.index(r.noise), r.label, str(r.fit_noise), r.seed)
 
     return key
 

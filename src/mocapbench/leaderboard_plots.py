@@ -13,25 +13,28 @@ from mocapbench import plots, tables
 from mocapbench.cache import Cache
 from mocapbench.evaluation import get_dataset
 from mocapbench.headline import cross_noise, headline
+from mocapbench.leaderboard import Config
 from mocapbench.metrics import metric_info
 from mocapbench.noise import corrupt
+from mocapbench.results import Results
 
 
 def _safe(text: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
 
 
-def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) -> Dict[str, List[str]]:
+def make_plots(results: Results, cfg: Config, cache_root: str, out_dir: Path, relative_to: Path
+               ) -> Dict[str, List[str]]:
     """Write the plots; return {"dataset/noise": [paths relative to the Markdown file]}."""
     out_dir = Path(out_dir)
-    rows = tables.summarize(results["records"], columns=cfg.columns)
+    rows = tables.summarize(results.records, columns=cfg.columns)
     made: Dict[str, List[str]] = {}
 
     def rel(p: Path) -> str:
         return os.path.relpath(p, relative_to)
 
     causal = {r["method"]: r["causal"] for r in rows}
-    heads = [h for h in headline(results["records"], cfg.headline_metric, cfg.reference_label(), causal)
+    heads = [h for h in headline(results.records, cfg.headline_metric, cfg.reference_label(), causal)
              if h["protocol"] == "blind"]
     if cfg.scenarios:
         for dataset in dict.fromkeys(h["dataset"] for h in heads):
@@ -42,7 +45,7 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
                                          title=f"{dataset}: {cfg.headline_metric} against severity (blind protocol)")
             made.setdefault(f"robustness/{dataset}", []).append(rel(path))
 
-    for (dataset, label), table in cross_noise(results["records"], cfg.headline_metric).items():
+    for (dataset, label), table in cross_noise(results.records, cfg.headline_metric).items():
         fit_noises = [cfg.training_noise] + cfg.oracle_conditions()
         path = plots.plot_cross_noise(table, fit_noises, cfg.oracle_conditions(), cfg.headline_metric,
                                       metric_info(cfg.headline_metric).get("unit", ""),
@@ -65,8 +68,8 @@ def make_plots(results, cfg, cache_root: str, out_dir: Path, relative_to: Path) 
     first = next(iter(grp[0]["stats"]))
     chosen = list(cfg.plot_methods) or [r["method"] for r in sorted(
         (r for r in grp if r["method"] != cfg.baseline), key=lambda r: r["stats"][first][0])[:3]]
-    fit_of = {r.get("label", r["method"]): r.get("fit_key") for r in results["records"]
-              if r["dataset"] == dataset and r["noise"] == noise and r.get("protocol", "blind") == "blind"}
+    fit_of = {r.label: r.fit_key for r in results.records
+              if r.dataset == dataset and r.noise == noise and r.protocol == "blind"}
     cache = Cache(cache_root)
     clip = get_dataset(dataset, cfg.dataset_options.get(dataset, {})).clips("test", limit=1)[0]
     sample = corrupt(clip, noise, 0)

@@ -12,9 +12,10 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from mocapbench.errors import MocapbenchError
 from mocapbench.headline import best, corruption_errors, headline, which_method_when
 from mocapbench.metrics import metric_info
-from mocapbench.results import identity, label_of
+from mocapbench.results import Record, Results, label_of
 
 N_BOOT = 2000
 LEVEL = 0.95
@@ -35,11 +36,11 @@ def bootstrap_ci(values: np.ndarray, n_boot: int = N_BOOT, level: float = LEVEL,
     return float(values.mean()), float(lo), float(hi)
 
 
-def group_records(records: Sequence[Dict[str, Any]]):
+def group_records(records: Sequence[Record]):
     """{(protocol, dataset, noise): {row label: [records by seed]}} in first-seen order."""
-    groups: "OrderedDict[Tuple[str, str, str], OrderedDict[str, List[dict]]]" = OrderedDict()
+    groups: "OrderedDict[Tuple[str, str, str], OrderedDict[str, List[Record]]]" = OrderedDict()
     for r in records:
-        protocol, dataset, noise, label = identity(r)
+        protocol, dataset, noise, label = r.identity
         groups.setdefault((protocol, dataset, noise), OrderedDict()).setdefault(label, []).append(r)
     return groups
 
@@ -50,24 +51,28 @@ def order_metrics(names: Sequence[str], columns: Optional[Sequence[str]] = None)
     return columns + [n for n in names if n not in columns]
 
 
-def summarize(records: Sequence[Dict[str, Any]], columns: Optional[Sequence[str]] = None) -> List[Dict[str, Any]]:
-    """One row per (protocol, dataset, noise, row label): mean and interval of every metric, fps, causal."""
+def summarize(records: Sequence[Record], columns: Optional[Sequence[str]] = None) -> List[Dict[str, Any]]:
+    """One row per (protocol, dataset, noise, row label): mean and interval of every metric, fps,
+    causal. Needs the per-clip detail of a run's records (a summary file has none)."""
     rows = []
     for (protocol, dataset, noise), methods in group_records(records).items():
         for method, recs in methods.items():
-            recs = sorted(recs, key=lambda r: r["seed"])
-            clips = sorted(recs[0]["clips"])
-            metrics = order_metrics(list(recs[0]["metrics"]), columns)
+            recs = sorted(recs, key=lambda r: r.seed)
+            if any(r.clips is None for r in recs):
+                raise MocapbenchError(f"{protocol} · {dataset} · {noise} · {method}: the records have no per-clip "
+                                      "detail (a baseline or summary file); tables need a run's results.jsonl")
+            clips = sorted(recs[0].clips)
+            metrics = order_metrics(list(recs[0].metrics), columns)
             stats = {}
             for m in metrics:
-                table = np.array([[r["clips"][c][m] for c in clips] for r in recs])
+                table = np.array([[r.clips[c][m] for c in clips] for r in recs])
                 stats[m] = bootstrap_ci(table)
-            fps = [r["fps"] for r in recs if r.get("fps")]
+            fps = [r.fps for r in recs if r.fps]
             rows.append({"protocol": protocol, "dataset": dataset, "noise": noise, "method": method,
-                         "causal": recs[0]["causal"], "tuned": recs[0].get("tuned") or {},
+                         "causal": recs[0].causal, "tuned": recs[0].tuned or {},
                          "seeds": len(recs), "clips": len(clips), "stats": stats,
                          "fps": float(np.median(fps)) if fps else None,
-                         "training": recs[0].get("training"), "params": recs[0].get("params", {})})
+                         "training": recs[0].training, "params": recs[0].params})
     return rows
 
 
@@ -176,31 +181,32 @@ def severity_table(rows: Sequence[Dict[str, Any]], scenario: str, levels: Sequen
     return "\n".join(lines)
 
 
-def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Optional[Dict[str, List[str]]] = None) -> str:
+def markdown(results: Results, command: Optional[str] = None, plots: Optional[Dict[str, List[str]]] = None) -> str:
     """The leaderboard page: the blind headline, which method when, per-scenario and
     per-severity tables, the oracle headline and what knowing the noise is worth, then the
     full tables of every condition, and figures."""
-    cfg = results.get("config", {})
+    header = results.header
+    cfg = header.config or {}
     baseline = cfg.get("baseline")
     metric = cfg.get("headline_metric", "wmpjpe")
     ref = cfg.get("reference") or {}
     reference = label_of(ref.get("method"), ref.get("params")) if ref.get("method") else None
-    rows = summarize(results["records"], columns=cfg.get("columns"))
-    timed = (results.get("timing") or {}).get("rows") or {}
+    rows = summarize(results.records, columns=cfg.get("columns"))
+    timed = (header.timing or {}).get("rows") or {}
     for r in rows:  # the timing pass's figure, where there is one, replaces the one taken while scoring
         fps = timed.get(r["dataset"], {}).get(r["method"])
         if fps is not None:
             r["fps"] = fps
     causal = {r["method"]: r["causal"] for r in rows}
-    heads = headline(results["records"], metric, reference, causal) if reference else []
+    heads = headline(results.records, metric, reference, causal) if reference else []
     unit = metric_info(metric).get("unit", "")
     plots = plots or {}
     out = ["# mocapbench leaderboard", ""]
     if command:
         out += [f"Regenerate with: `{command}`", ""]
-    m, v = results.get("machine", {}), results.get("versions", {})
+    m, v = header.machine or {}, header.versions or {}
     out += [
-        f"Generated {results.get('created', '?')} on {m.get('platform', '?')} ({m.get('cpus', '?')} CPUs, "
+        f"Generated {header.created or '?'} on {m.get('platform', '?')} ({m.get('cpus', '?')} CPUs, "
         f"Python {m.get('python', '?')}); " + ", ".join(f"{k} {val}" for k, val in v.items()) + ".",
         "",
     ]
@@ -264,7 +270,7 @@ def markdown(results: Dict[str, Any], command: Optional[str] = None, plots: Opti
             "Each cell is the mean over test clips and noise seeds with the half-width of a 95% bootstrap "
             "interval (clips and seeds resampled). The best mean per column is in bold; values equal within "
             "rounding are a tie and not bolded. `causal` methods use no future frames and could run live. "
-            + (f"frames/s: each row's denoising throughput on this machine, {results['timing']['how']}."
+            + (f"frames/s: each row's denoising throughput on this machine, {header.timing['how']}."
                if timed else "frames/s: the median denoising throughput measured while scoring, with other "
                "workers sharing the cores (no timing pass in this run).")
             + " See the README's benchmark section for the dedicated speed measurements.", "", "Metrics:", ""]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shlex
+from dataclasses import replace
 from pathlib import Path
 
 from mocapbench import gate, leaderboard, tables
@@ -13,7 +14,7 @@ from mocapbench.errors import MocapbenchError
 from mocapbench.headline import headline
 from mocapbench.leaderboard import Config
 from mocapbench.leaderboard_plots import make_plots
-from mocapbench.results import label_of, load_results, write_results
+from mocapbench.results import Results, label_of, load_results, write_results
 from mocapbench.units import dataset_options
 
 from ._common import MAX_SEEDS, MAX_WORKERS, WHY_SEEDS, WHY_WORKERS, add_data_option, apply_data_option, count
@@ -79,13 +80,13 @@ def run_leaderboard(args) -> int:
     with outio.folder_lock(out):
         results = leaderboard.run(cfg, str(cache), executor=args.executor, workers=args.workers,
                                   scheduler=args.scheduler, progress=not args.no_progress)
-        results["command"] = "mocapbench " + shlex.join(args.argv)
+        results = replace(results, header=replace(results.header, command="mocapbench " + shlex.join(args.argv)))
         write_results(results_path, results, overwrite=True)
         plots = {}
         if not args.no_plots:
             plots = make_plots(results, cfg, str(cache), out / "plots", relative_to=md_path.parent)
-        _write_text(md_path, tables.markdown(results, command=results["command"], plots=plots), force=True)
-    run = results["run"]
+        _write_text(md_path, tables.markdown(results, command=results.header.command, plots=plots), force=True)
+    run = results.header.run
     print(headline_summary(results))
     print(f"{run['cells']} cells ({run['cells_run']} computed, {run['cells'] - run['cells_run']} from cache); "
           f"wrote {results_path}, {md_path}" + (f" and {sum(len(v) for v in plots.values())} plots in {out / 'plots'}"
@@ -93,14 +94,14 @@ def run_leaderboard(args) -> int:
     return 0
 
 
-def headline_summary(results) -> str:
+def headline_summary(results: Results) -> str:
     """The blind headline as plain text: mCE per method, causal and offline ranked apart."""
-    cfg = results.get("config", {})
+    cfg = results.header.config or {}
     ref = cfg.get("reference") or {}
     if not ref.get("method"):
         return ""
-    causal = {r.get("label", r["method"]): r["causal"] for r in results["records"]}
-    rows = [h for h in headline(results["records"], cfg.get("headline_metric", "wmpjpe"),
+    causal = {r.label: r.causal for r in results.records}
+    rows = [h for h in headline(results.records, cfg.get("headline_metric", "wmpjpe"),
                                 label_of(ref["method"], ref.get("params")), causal) if h["protocol"] == "blind"]
     if not rows:
         return ""

@@ -18,7 +18,7 @@ def run(args) -> int:
     out = Path(args.out)
     written = []
     if args.results:
-        rows = tables.summarize(load_results(args.results)["records"])
+        rows = tables.summarize(load_results(args.results).records)
         groups = {}
         for r in rows:
             groups.setdefault((r["protocol"], r["dataset"], r["noise"]), []).append(r)
