@@ -40,57 +40,69 @@ from ._rotations import kabsch, log_so3, rotation_between
 
 CHUNK = 512  # frames per batch on a body-sized skeleton: keeps the working arrays in cache
 CHUNK_VALUES = 512 * 32  # frames x solvable joints per batch (fewer frames on huge skeletons)
-SMALL_SCATTER = 4096  # destinations x sources up to which a sum over joints is a matrix product
+SMALL_SCATTER = 48  # destinations up to which a sum over joints is a loop of slice additions
 
 
 # -- small-matrix algebra with the matrix axes first, frames (and joints) last --------------
 def _mm(a, b):
     """a @ b for (m, k, ...) and (k, n, ...) stacks."""
     out = a[:, 0:1] * b[0:1]
+    tmp = np.empty_like(out)
     for k in range(1, a.shape[1]):
-        out += a[:, k:k + 1] * b[k:k + 1]
+        out += np.multiply(a[:, k:k + 1], b[k:k + 1], out=tmp)
     return out
 
 
 def _mtm(a, b):
     """a^T @ b for (k, m, ...) and (k, n, ...) stacks."""
     out = a[0][:, None] * b[0][None]
+    tmp = np.empty_like(out)
     for k in range(1, a.shape[0]):
-        out += a[k][:, None] * b[k][None]
+        out += np.multiply(a[k][:, None], b[k][None], out=tmp)
     return out
 
 
 def _mv(a, v):
     """a @ v for a (m, k, ...) and v (k, ...)."""
     out = a[:, 0] * v[0]
+    tmp = np.empty_like(out)
     for k in range(1, a.shape[1]):
-        out += a[:, k] * v[k]
+        out += np.multiply(a[:, k], v[k], out=tmp)
     return out
 
 
 def _mtv(a, v):
     """a^T @ v for a (k, m, ...) and v (k, ...)."""
     out = a[0] * v[0]
+    tmp = np.empty_like(out)
     for k in range(1, a.shape[0]):
-        out += a[k] * v[k]
+        out += np.multiply(a[k], v[k], out=tmp)
     return out
 
 
 def _cross(u, v):
     """u x v over axis 0 (the other axes broadcast)."""
     out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    tmp = np.empty_like(out[0])
     for c, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
         np.multiply(u[a], v[b], out=out[c])
-        out[c] -= u[b] * v[a]
+        out[c] -= np.multiply(u[b], v[a], out=tmp)
     return out
 
 
 def _inv3(a):
     """Inverse of (3, 3, ...) stacks by cofactors (the blocks are symmetric positive definite)."""
-    c0, c1, c2 = a[:, 0], a[:, 1], a[:, 2]  # columns
-    r0, r1, r2 = _cross(c1, c2), _cross(c2, c0), _cross(c0, c1)  # rows of the adjugate
-    det = np.einsum("i...,i...->...", c0, r0)
-    return np.stack([r0, r1, r2]) / det
+    out = np.empty_like(a)
+    tmp = np.empty_like(a[0, 0])
+    for r, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):  # row r of the adjugate: column i x column j
+        for c, (p, q) in enumerate(((1, 2), (2, 0), (0, 1))):
+            np.multiply(a[p, i], a[q, j], out=out[r, c])
+            out[r, c] -= np.multiply(a[q, i], a[p, j], out=tmp)
+    det = a[0, 0] * out[0, 0]
+    det += a[1, 0] * out[0, 1]
+    det += a[2, 0] * out[0, 2]
+    out /= det
+    return out
 
 
 # -- topology ---------------------------------------------------------------------------------
@@ -103,28 +115,36 @@ class _Scatter:
     order: Optional[np.ndarray]  # sources sorted by destination; None when already in that order
     starts: Optional[np.ndarray]  # where each destination's run starts in that order; None: all distinct
     targets: np.ndarray  # (u,) destinations, once each
-    matrix: Optional[np.ndarray] = None  # (u, n) 0/1 sums, for small scatters
+    runs: Optional[Tuple[Tuple[int, Tuple[int, ...]], ...]] = None  # (destination, its sources), small scatters
 
     @staticmethod
     def of(index) -> "_Scatter":
         index = np.asarray(index, dtype=np.int64)
-        if np.unique(index).size == index.size:
-            return _Scatter(index, None, None, index)
         order = np.argsort(index, kind="stable")
         ranked = index[order]
         starts = np.flatnonzero(np.r_[True, ranked[1:] != ranked[:-1]])
-        grouped = np.array_equal(order, np.arange(index.size))
         targets = ranked[starts]
-        matrix = None
-        if targets.size * index.size <= SMALL_SCATTER:  # a small 0/1 matrix: one BLAS product
-            matrix = (index[None, :] == targets[:, None]).astype(np.float64)
-        return _Scatter(index, None if grouped else order, starts, targets, matrix)
+        runs = None
+        if targets.size <= SMALL_SCATTER:  # a few slice additions beat any gather or product
+            bounds = np.r_[starts, index.size]
+            runs = tuple((int(targets[i]), tuple(int(k) for k in order[bounds[i]:bounds[i + 1]]))
+                         for i in range(targets.size))
+        if targets.size == index.size:
+            return _Scatter(index, None, None, index, runs)
+        grouped = np.array_equal(order, np.arange(index.size))
+        return _Scatter(index, None if grouped else order, starts, targets, runs)
 
     def add_into(self, dest: np.ndarray, values: np.ndarray) -> None:
-        if self.starts is None:
+        if self.runs is not None:
+            for target, sources in self.runs:
+                total = values[..., sources[0], :]
+                if len(sources) > 1:  # sources summed in ascending order, then added
+                    total = total + values[..., sources[1], :]
+                    for k in sources[2:]:
+                        total += values[..., k, :]
+                dest[..., target, :] += total
+        elif self.starts is None:
             dest[..., self.targets, :] += values
-        elif self.matrix is not None:
-            dest[..., self.targets, :] += np.matmul(self.matrix, values)
         else:
             grouped = values if self.order is None else values[..., self.order, :]
             dest[..., self.targets, :] += np.add.reduceat(grouped, self.starts, axis=-2)
@@ -161,6 +181,9 @@ class Topology:
     points: np.ndarray  # (J - 1,) the non-root joints, grouped by parent
     to_bodies: _Scatter  # sums per-point values into the body of each point's parent
     body_levels: Tuple[_Level, ...]  # solvable joints by depth, deepest first, root excluded
+    leaves: np.ndarray  # joints without children (the root is solvable)
+    fk_levels: Tuple[Tuple[np.ndarray, ...], ...]  # per level: joints, parents, offsets (3, n, 1),
+    # and the same joints and parents restricted to joints with children (whose rotations place joints)
 
     @staticmethod
     def of(skeleton) -> "Topology":
@@ -190,8 +213,11 @@ class Topology:
             if js.size:
                 ps = slot[parents[solvable[js]]]
                 body_levels.append(_Level(js, ps, _Scatter.of(ps)))
+        fk_levels = tuple((idx, parents[idx], offsets[idx].T[..., None].copy(), idx[has_child[idx]],
+                           parents[idx[has_child[idx]]]) for idx in levels)
         return Topology(parents, offsets, root, levels, solvable, children, int(slot[root]),
-                        points, _Scatter.of(slot[parents[points]]), tuple(body_levels))
+                        points, _Scatter.of(slot[parents[points]]), tuple(body_levels),
+                        np.flatnonzero(~has_child), fk_levels)
 
     @property
     def n_joints(self) -> int:
@@ -264,22 +290,28 @@ def body_inertias(pos, weights, residual, topo: Topology):
     """
     k = topo.points
     a, x, r = weights[k], pos[:, k], residual[:, k]
-    ax, ar = a * x, a * r
-    feats = np.concatenate([a[None], ax, (x[:, None] * ax[None]).reshape(9, *a.shape), ar, _cross(x, ar)])
+    # Per point: a, a x, x (a x)^T, x x (a r), a r -- summed per body.
+    feats = np.empty((19,) + a.shape)
+    feats[0] = a
+    ax = np.multiply(a, x, out=feats[1:4])
+    np.multiply(x[:, None], ax[None], out=feats[4:13].reshape(3, 3, *a.shape))
+    ar = np.multiply(a, r, out=feats[16:19])
+    feats[13:16] = _cross(x, ar)
     sums = np.zeros((19, len(topo.solvable), a.shape[-1]))
     topo.to_bodies.add_into(sums, feats)
     m0, m1, m2 = sums[0], sums[1:4], sums[4:13].reshape(3, 3, *sums.shape[1:])
     inertia = np.zeros((6, 6) + sums.shape[1:])
-    inertia[:3, :3] = -m2
+    np.negative(m2, out=inertia[:3, :3])
     tr = m2[0, 0] + m2[1, 1] + m2[2, 2]
-    skew = _skew_soa(m1)
-    inertia[:3, 3:] = skew
-    inertia[3:, :3] = -skew
+    for i, j, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):  # [M1]x above, -[M1]x below
+        np.negative(m1[c], out=inertia[i, 3 + j])
+        inertia[j, 3 + i] = m1[c]
+        inertia[3 + i, j] = m1[c]
+        np.negative(m1[c], out=inertia[3 + j, i])
     for c in range(3):
         inertia[c, c] += tr
         inertia[3 + c, 3 + c] = m0
-    force = np.concatenate([sums[16:19], sums[13:16]])
-    return inertia, force
+    return inertia, sums[13:19]  # the force (sum a x x r, sum a r)
 
 
 def _eliminate(ia, pa, x, diag, extra):
@@ -289,7 +321,12 @@ def _eliminate(ia, pa, x, diag, extra):
     ``Phi = S^T ia``, ``U = Phi S + diag I``; the optimum is ``w = y - Psi tau`` for the
     parent's twist ``tau``, ``Psi = U^-1 Phi``, ``y = U^-1 (extra - S^T pa)``."""
     phi = ia[:3] - _cross(x[:, None], ia[3:])  # (3, 6, n, T)
-    u = phi[:, :3] + _cross(phi[:, 3:].swapaxes(0, 1), x[:, None]).swapaxes(0, 1)  # + Phi_v [x]x
+    u = np.empty((3, 3) + phi.shape[2:])
+    tmp = np.empty((3,) + phi.shape[2:])
+    for c, (p, q) in enumerate(((1, 2), (2, 0), (0, 1))):  # u = Phi_w + Phi_v [x]x, column by column
+        np.multiply(phi[:, 3 + p], x[q], out=tmp)
+        tmp -= phi[:, 3 + q] * x[p]
+        np.add(phi[:, c], tmp, out=u[:, c])
     for c in range(3):
         u[c, c] += diag
     uinv = _inv3(u)
@@ -315,8 +352,10 @@ def solve_step(pos, weights, residual, diag, extra, topo: Topology) -> np.ndarra
     for lv in topo.body_levels:
         ia, pa = inertia[:, :, lv.joints], force[:, lv.joints]
         psi, y, phi = _eliminate(ia, pa, xs[:, lv.joints], diag, None if extra is None else extra[:, lv.joints])
-        lv.to_parents.add_into(inertia, ia - _mtm(phi, psi))
-        lv.to_parents.add_into(force, pa + _mtv(phi, y))
+        ia -= _mtm(phi, psi)  # ia and pa are copies (gathered by index)
+        pa += _mtv(phi, y)
+        lv.to_parents.add_into(inertia, ia)
+        lv.to_parents.add_into(force, pa)
         saved.append((lv, psi, y))
     r = slice(topo.root_slot, topo.root_slot + 1)
     _, y, _ = _eliminate(inertia[:, :, r], force[:, r], xs[:, r], diag, None if extra is None else extra[:, r])
@@ -359,16 +398,18 @@ def _exp_soa(w):
 
 # The solver's own FK, not datasets.kinematics.forward_kinematics: it works in the frames-last
 # (3, 3, J, T) layout of the solver's Jacobian products, one step per depth level, for speed.
-def _fk_soa(local, topo):
-    """forward_kinematics with rotations (3, 3, J, T) and positions (3, J, T)."""
+def _fk_soa(local, topo, leaves=True):
+    """forward_kinematics with rotations (3, 3, J, T) and positions (3, J, T). ``leaves=False``
+    leaves the global rotations of leaves unset (the solver never reads them)."""
     glob = np.empty_like(local)
     pos = np.zeros((3,) + local.shape[2:])
     glob[:, :, topo.root] = local[:, :, topo.root]
-    for idx in topo.levels:
-        par = topo.parents[idx]
+    for idx, par, off, rot, rot_par in topo.fk_levels:
         gp = glob[:, :, par]
-        glob[:, :, idx] = _mm(gp, local[:, :, idx])
-        off = topo.offsets[idx].T[..., None]  # (3, n, 1)
+        if leaves:
+            glob[:, :, idx] = _mm(gp, local[:, :, idx])
+        elif rot.size:
+            glob[:, :, rot] = _mm(glob[:, :, rot_par], local[:, :, rot])
         pos[:, idx] = pos[:, par] + gp[:, 0] * off[0] + gp[:, 1] * off[1] + gp[:, 2] * off[2]
     return glob, pos
 
@@ -395,7 +436,7 @@ def _prior_log(local, prior, topo):
 
 
 def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha=0.0, rtol=1e-6,
-               damping=None):
+               damping=None, with_positions=False):
     """Damped Gauss-Newton (Levenberg) on ``sum_k a_k |x_k - y_k|^2 (+ alpha sum_j
     |log(P_j^T R_j)|^2)`` for every frame at once.
 
@@ -407,20 +448,24 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     local: (T, J, 3, 3) start; targets: (T, J, 3); weights: (T, J) (the root's is ignored:
     it sits at the origin); prior: (T, J, 3, 3) or None; damping: the (T,) state an earlier
     call returned (to warm-start a sequence of fits), or None.
-    Returns ``(local (T, J, 3, 3), damping (T,))``.
+    Returns ``(local (T, J, 3, 3), damping (T,))``, and with ``with_positions`` the positions
+    of the result (T, J, 3) as :func:`forward_kinematics` gives them as a third item.
     """
     out = np.array(local, dtype=np.float64, copy=True)
     t = out.shape[0]
     mu = np.full(t, MIN_DAMPING) if damping is None else np.array(damping, dtype=np.float64, copy=True)
+    positions = np.empty(out.shape[:2] + (3,)) if with_positions else None
     chunk = topo.chunk
     for start in range(0, t, chunk):
         sl = slice(start, start + chunk)
         loc = _to_soa(out[sl], (2, 3, 1, 0))
         pri = None if prior is None else _to_soa(prior[sl], (2, 3, 1, 0))
-        loc = _fit_chunk(loc, _to_soa(targets[sl], (2, 1, 0)), _to_soa(weights[sl], (1, 0)), topo,
-                         iterations, pri, alpha, rtol, mu[sl])
+        loc, pos = _fit_chunk(loc, _to_soa(targets[sl], (2, 1, 0)), _to_soa(weights[sl], (1, 0)), topo,
+                              iterations, pri, alpha, rtol, mu[sl])
         out[sl] = loc.transpose(3, 2, 0, 1)
-    return out, mu
+        if with_positions:
+            positions[sl] = pos.transpose(2, 1, 0)
+    return (out, mu, positions) if with_positions else (out, mu)
 
 
 MIN_DAMPING = 1e-5  # m^2 per rad^2 per unit weight: a 3 mm lever's worth
@@ -428,11 +473,11 @@ MIN_DAMPING = 1e-5  # m^2 per rad^2 per unit weight: a 3 mm lever's worth
 
 def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu):
     """One chunk of ``fit_frames``, frames on the last axis; returns the new local rotations
-    and updates ``mu`` in place."""
+    and their positions, and updates ``mu`` in place."""
     s = topo.solvable
     weights = weights.copy()
     weights[topo.root] = 0.0
-    glob, pos = _fk_soa(local, topo)
+    glob, pos = _fk_soa(local, topo, leaves=False)
     plog = _prior_log(local, prior, topo)
     cost = _cost(pos, targets, weights, plog, alpha)
     n = local.shape[-1]
@@ -453,9 +498,10 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
             diag = diag + alpha
             extra = -alpha * _mv(gl[:, :, s], plog[..., active])
         step = solve_step(ps, wt, ps - tg, diag, extra, topo)  # (3, S, t) world-frame rotation vectors
-        trial = loc.copy()
+        trial = np.empty_like(loc)
+        trial[:, :, topo.leaves] = loc[:, :, topo.leaves]
         trial[:, :, s] = _mm(loc[:, :, s], _exp_soa(_mtv(gl[:, :, s], step)))  # R <- R exp(G^T w)
-        tglob, tpos = _fk_soa(trial, topo)
+        tglob, tpos = _fk_soa(trial, topo, leaves=False)
         tplog = _prior_log(trial, prior[..., active] if prior is not None else None, topo)
         tcost = _cost(tpos, tg, wt, tplog, alpha)
         old = cost[active]
@@ -465,6 +511,9 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
             local, glob, pos = trial, tglob, tpos
             if plog is not None:
                 plog = tplog
+        elif active.size == n:  # no gathers: copy the improved frames over
+            for dst, src in ((local, trial), (glob, tglob), (pos, tpos)) + (((plog, tplog),) if plog is not None else ()):
+                np.copyto(dst, src, where=better)
         else:
             local[..., take], glob[..., take], pos[..., take] = trial[..., better], tglob[..., better], tpos[..., better]
             if plog is not None:
@@ -473,4 +522,4 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
         mu[active] = np.where(better, np.maximum(mu[active] / 3.0, MIN_DAMPING), mu[active] * 10.0)
         done = (better & (old - tcost <= rtol * old)) | (mu[active] > 1e8) | (old <= 1e-30)
         active = active[~done]
-    return local
+    return local, pos

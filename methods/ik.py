@@ -226,9 +226,8 @@ def solve_ik_full(
     for it in range(iterations + 1):
         final = it == iterations
         targets, a = targets_of(weights, track)
-        local, damping = solver.fit_frames(local, targets, a, topo, iterations=polish if final else 1,
-                                           prior=prior, alpha=alpha, damping=damping)
-        pos = solver.forward_kinematics(local, topo)[1]
+        local, damping, pos = solver.fit_frames(local, targets, a, topo, iterations=polish if final else 1,
+                                                prior=prior, alpha=alpha, damping=damping, with_positions=True)
         if final:
             break
         us2 = np.einsum("tja,tja->tj", pos - y, pos - y) / scale**2
