@@ -178,8 +178,9 @@ class StreamDenoiser:
         if mask.shape != (self.J,):
             raise InputError(f"a mask must have shape ({self.J},), got {mask.shape}")
         finite = np.isfinite(frame).all(axis=1)
-        self.invalid += int(np.count_nonzero(mask & ~finite))
-        mask = mask & finite
+        if np.count_nonzero(finite) < self.J:
+            self.invalid += int(np.count_nonzero(mask & ~finite))
+            mask = mask & finite
         return self.stepper.step(np.where(mask[:, None], frame, 0.0), mask)
 
     def flush(self) -> List[np.ndarray]:
@@ -205,21 +206,17 @@ class WorldCodec:
     def encode(self, world: np.ndarray):
         world = np.asarray(world, dtype=np.float64)
         seen = np.isfinite(world).all(axis=1)
-        rep = np.zeros((self.J, 3))
         r = self.root
+        previous = self.last_root
         if seen[r]:
-            if self.last_root is not None:
-                rep[r] = world[r] - self.last_root
-            else:
+            if previous is None:
                 self.origin = world[r].copy()
             self.last_root = world[r].copy()
         if self.last_root is None:
-            return rep, np.zeros(self.J, bool)  # no root seen yet: nothing to be relative to
-        mask = seen.copy()
-        others = mask.copy()
-        others[r] = False
-        rep[others] = world[others] - self.last_root
-        return rep, mask
+            return np.zeros((self.J, 3)), np.zeros(self.J, bool)  # no root seen yet: nothing to be relative to
+        rep = np.where(seen[:, None], world - self.last_root, 0.0)
+        rep[r] = world[r] - previous if seen[r] and previous is not None else 0.0
+        return rep, seen
 
     def decode(self, rep: np.ndarray) -> np.ndarray:
         rep = np.asarray(rep, dtype=np.float64)
@@ -304,16 +301,20 @@ class LiveProcessor:
     def frame(self, sample) -> np.ndarray:
         """(J, 3) world frame of a sample, NaN where it carries no usable value."""
         J = self.denoiser.J
-        values = np.asarray(sample, dtype=np.float64).ravel() if sample is not None else np.empty(0)
+        values = np.array(sample, dtype=np.float64) if sample is not None else np.empty(0)  # a copy
         if values.size != 3 * J:
             self.stats.malformed += 1
             return np.full((J, 3), np.nan)
-        world = values.reshape(J, 3).copy()
-        lost = np.isnan(world).any(axis=1)
-        bad = ~lost & ~(np.abs(world) <= self.max_abs).all(axis=1)
-        self.stats.missing += int(np.count_nonzero(lost))
-        self.stats.bad_values += int(np.count_nonzero(bad))
-        world[bad] = np.nan
+        world = values.reshape(J, 3)
+        ok = (np.abs(world) <= self.max_abs).all(axis=1)  # False for NaN too
+        if np.count_nonzero(ok) < J:
+            lost = np.isnan(world).any(axis=1)
+            bad = ~(ok | lost)
+            self.stats.missing += int(np.count_nonzero(lost))
+            n_bad = int(np.count_nonzero(bad))
+            if n_bad:
+                self.stats.bad_values += n_bad
+                world[bad] = np.nan
         return world
 
     def warm_up(self) -> None:
