@@ -679,6 +679,11 @@ class FilterStepper:
         self.thr = gate_threshold(gate)
         L = init_from_lags(model, self.dt) if self.thr is not None else None
         self._step = _forward_step(self.mod, self.thr, L, R_out, flags=True)
+        self.R_out = R_out
+        n, J = self.mod.n, self.J
+        # the ungated step's buffers, allocated once (a stream steps once per frame)
+        self._xp, self._Pp = np.empty((J, 3, n)), np.empty((J, n * n))
+        self._outer, self._gain = np.empty((J, n, n)), np.empty((J, 3, n))
         self.reset()
 
     def reset(self) -> None:
@@ -691,9 +696,36 @@ class FilterStepper:
         self.z_hist = np.zeros((n + 2, J, 3))  # the latest n + 2 measurements (zero where unobserved)
         self.m_hist = np.zeros((n + 2, J), bool)
 
+    def _plain(self, z: np.ndarray, mask: np.ndarray, flagged: Optional[np.ndarray]) -> np.ndarray:
+        """The ungated predict/update of :func:`_forward_step` for one frame, in place on the
+        state and in the buffers of ``__init__``: the same products, in fewer numpy calls."""
+        mod, n = self.mod, self.mod.n
+        x, P = self.state[0][0], self.state[1][0]  # (J, 3, n), (J, n*n)
+        xp = self._xp
+        np.matmul(x.reshape(-1, n), mod.FT, out=xp.reshape(-1, n))
+        Pp = np.matmul(P, mod.FF, out=self._Pp)
+        Pp += mod.Q
+        if flagged is None:
+            use, R = mask, mod.R
+        elif self.R_out is None:  # a flagged measurement is skipped
+            use, R = np.greater(mask, flagged), mod.R
+        else:  # a flagged measurement counts with the outlier noise
+            use, R = mask, np.where(flagged & mask, self.R_out, mod.R)
+        w = use / (Pp[:, 0] + R)  # 1/S where the measurement is used, else 0
+        p0 = Pp[:, :n]  # first row = first column: P H'
+        outer = np.multiply(p0[:, :, None], p0[:, None, :], out=self._outer).reshape(P.shape)
+        outer *= w[:, None]
+        np.subtract(Pp, outer, out=P)
+        K = p0 * w[:, None]  # the gain (J, n)
+        nu = z - xp[..., 0]
+        np.add(xp, np.multiply(K[:, None, :], nu[..., None], out=self._gain), out=x)
+        return x[..., 0].copy()
+
     def step(self, z: np.ndarray, mask: np.ndarray, flagged: Optional[np.ndarray] = None) -> np.ndarray:
         mask = np.asarray(mask, dtype=bool)
         z = np.where(mask[:, None], np.asarray(z, dtype=np.float64), 0.0)
+        if self.thr is None:
+            return self._plain(z, mask, None if flagged is None else np.asarray(flagged, dtype=bool))
         flagged = np.zeros_like(mask) if flagged is None else np.asarray(flagged, dtype=bool)
         inputs: tuple = (z[None], mask[None])
         if self.thr is not None:
