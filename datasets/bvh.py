@@ -10,8 +10,10 @@ of channel values per frame, in the order the channels are declared). Convention
 * Rotation channels compose in the order written (see :mod:`mocapbench.datasets.kinematics`).
 * Units are the file's own; nothing here rescales.
 
-The MOTION block is parsed in bulk (one C-level pass over the whole block, shape checked
-afterwards), so a long file costs the same per frame as a short one. Any defect raises
+The MOTION block is parsed in bulk (:mod:`mocapbench.datasets.bvh_numbers`: numpy passes over
+the whole block's bytes, exact to the bit), so a long file costs the same per frame as a short
+one; a block that reader does not vouch for goes through numpy's ``loadtxt`` and a line by line
+search for its defect. Any defect raises
 :class:`BVHError` naming the file and line; a file is never half-loaded. Numbers are ASCII
 decimals (no ``nan``, ``inf``, ``1_0`` or other scripts' digits); a value (OFFSET or channel)
 above :data:`MAX_VALUE` in magnitude is refused with its line, and values above
@@ -33,7 +35,8 @@ import numpy as np
 from mocapbench import io as _io
 from mocapbench.errors import InputError
 
-from .kinematics import affine_blocks, euler_entries, euler_to_matrix, fk_affine
+from .bvh_numbers import parse_block
+from .kinematics import euler_entries, euler_to_matrix, fk_columns, frame_blocks
 
 __all__ = [
     "BVH", "BVHSkeleton", "BVHError", "load", "loads", "load_skeleton", "dumps", "save",
@@ -245,10 +248,11 @@ class BVH:
         return out
 
     def world_blocks(self, translations: Optional[np.ndarray] = None):
-        """Yield ``(start, stop, W)``: world transforms W (J, stop-start, 3, 4) ``[R | p]``
-        of a block of frames, straight from the channels (the fast path behind
-        :meth:`positions`). ``translations`` (T, J, 3), if given, replaces
-        :meth:`local_translations`."""
+        """Yield ``(start, stop, R, p)``: world rotations R (3, 3, J, n) and positions p (3, J, n)
+        of a block of n = stop - start frames, laid out frames-last, straight from the channels
+        (the fast path behind :meth:`positions` and :meth:`fk`; see
+        :func:`~mocapbench.datasets.kinematics.fk_columns`). ``translations`` (T, J, 3), if
+        given, replaces :meth:`local_translations`."""
         sk = self.skeleton
         J, T = sk.n_joints, self.n_frames
         if translations is not None:
@@ -257,22 +261,25 @@ class BVH:
                 raise ValueError(f"translations must be ({T}, {J}, 3), got {translations.shape}")
         mT = np.ascontiguousarray(self.motion.T)  # (C, T): each channel's frames contiguous
         no_rot = np.flatnonzero(np.array([not o for o in sk.rotation_orders]))
-        for s0, s1, L in affine_blocks(J, T):
+        for s0, s1 in frame_blocks(T):
+            n = s1 - s0
+            local_p = np.empty((3, J, n))
             if translations is None:
-                L[:, :, :3, 3] = sk.offsets[:, None, :]
+                local_p[:] = sk.offsets.T[:, :, None]
                 if sk._pos_col.size:
-                    L[sk._pos_joint, :, sk._pos_axis, 3] = mT[sk._pos_col, s0:s1]
+                    local_p[sk._pos_axis, sk._pos_joint] = mT[sk._pos_col, s0:s1]
             else:
-                L[:, :, :3, 3] = translations[s0:s1].transpose(1, 0, 2)
+                local_p[:] = translations[s0:s1].transpose(2, 1, 0)
+            local_r = np.empty((3, 3, J, n))
             for order, js, cols in sk._rot_groups:
                 m = euler_entries(np.deg2rad(mT[cols.T, s0:s1]), order)
                 where = slice(None) if js.size == J else js
                 for r in range(3):
                     for q in range(3):
-                        L[where, :, r, q] = m[r][q]
+                        local_r[r, q, where] = m[r][q]
             if no_rot.size:
-                L[no_rot, :, :3, :3] = np.eye(3)
-            yield s0, s1, fk_affine(sk.parents, L)
+                local_r[:, :, no_rot] = np.eye(3)[:, :, None, None]
+            yield (s0, s1) + fk_columns(sk.parents, local_r, local_p)
 
     def fk(self, end_sites: bool = False, translations: Optional[np.ndarray] = None
            ) -> Tuple[np.ndarray, np.ndarray]:
@@ -280,11 +287,11 @@ class BVH:
         J, E = self.skeleton.n_joints, len(self.skeleton.end_sites) if end_sites else 0
         pos = np.empty((self.n_frames, J + E, 3))
         rot = np.empty((self.n_frames, J, 3, 3))
-        for s0, s1, W in self.world_blocks(translations):
-            pos[s0:s1, :J] = W[..., 3].transpose(1, 0, 2)
-            rot[s0:s1] = W[..., :3].transpose(1, 0, 2, 3)
+        for s0, s1, R, p in self.world_blocks(translations):
+            pos[s0:s1, :J] = p.transpose(2, 1, 0)
+            rot[s0:s1] = R.transpose(3, 2, 0, 1)
             if E:
-                pos[s0:s1, J:] = self._end_sites_of_block(W)
+                pos[s0:s1, J:] = self._end_sites_of_block(R, p)
         return pos, rot
 
     def positions(self, end_sites: bool = False, translations: Optional[np.ndarray] = None) -> np.ndarray:
@@ -293,23 +300,26 @@ class BVH:
         ``translations`` (T, J, 3), if given, replaces :meth:`local_translations`."""
         J, E = self.skeleton.n_joints, len(self.skeleton.end_sites) if end_sites else 0
         pos = np.empty((self.n_frames, J + E, 3))
-        for s0, s1, W in self.world_blocks(translations):
-            pos[s0:s1, :J] = W[..., 3].transpose(1, 0, 2)
+        for s0, s1, R, p in self.world_blocks(translations):
+            pos[s0:s1, :J] = p.transpose(2, 1, 0)
             if E:
-                pos[s0:s1, J:] = self._end_sites_of_block(W)
+                pos[s0:s1, J:] = self._end_sites_of_block(R, p)
         return pos
 
     def position_names(self, end_sites: bool = False) -> List[str]:
         """Names of the rows :meth:`positions` returns."""
         return list(self.skeleton.names) + (self.skeleton.end_site_names if end_sites else [])
 
-    def _end_sites_of_block(self, W: np.ndarray) -> np.ndarray:
-        """(T, E, 3) End Site positions from a block's world transforms (J, T, 3, 4)."""
-        par = np.array([p for p, _ in self.skeleton.end_sites])
-        off = np.stack([o for _, o in self.skeleton.end_sites])
-        Wp = W[par]  # (E, T, 3, 4)
-        out = Wp[..., 3] + np.einsum("etab,eb->eta", Wp[..., :3], off)
-        return out.transpose(1, 0, 2)
+    def _end_sites_of_block(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """(n, E, 3) End Site positions from a block's world rotations (3, 3, J, n) and
+        positions (3, J, n), in the same order of operations as a joint's."""
+        par = np.array([q for q, _ in self.skeleton.end_sites])
+        off = np.stack([o for _, o in self.skeleton.end_sites])  # (E, 3)
+        Rp = R[:, :, par]  # (3, 3, E, n)
+        acc = Rp[:, 0] * off[:, 0, None]
+        acc += Rp[:, 1] * off[:, 1, None]
+        acc += Rp[:, 2] * off[:, 2, None]
+        return (p[:, par] + acc).transpose(2, 1, 0)
 
 
 def nice_fps(frame_time: float) -> float:
@@ -633,7 +643,16 @@ def _parse_motion_block(block: str, first_line: int, n_channels: int, n_frames: 
             return np.zeros((n_frames, n_channels))
         _diagnose_motion(block, first_line, n_channels, n_frames, path)
     try:
-        # One C-level pass over the whole block; it also checks every row's value count.
+        data = block.encode("ascii")
+    except UnicodeEncodeError:
+        data = None  # not plain numbers: the slow path below names the line
+    if data is not None:
+        motion = parse_block(data, n_frames, n_channels)
+        if motion is not None and np.abs(motion).max(initial=0.0) <= MAX_VALUE:
+            return motion
+    try:
+        # The exact slow path (numpy's loadtxt, then a line by line search for the defect),
+        # for blocks the vectorised reader does not vouch for.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             motion = np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2)

@@ -171,33 +171,45 @@ def check_tree(parents) -> np.ndarray:
     return parents
 
 
-#: Frames per block in the affine FK: one joint's block (local, parent and own world
-#: transforms) stays in cache, and memory stays bounded on long files.
-FK_BLOCK = 2048
+#: Frames per block in forward kinematics: a block's arrays stay in cache, and memory stays
+#: bounded on long files.
+FK_BLOCK = 1024
 
 
-def affine_blocks(n_joints: int, n_frames: int, block: int = FK_BLOCK):
-    """Yield ``(start, stop, L)`` with an uninitialised joint-major (J, stop-start, 4, 4)
-    buffer whose last row is already (0, 0, 0, 1); the caller fills rotation and translation."""
-    for s0 in range(0, n_frames, block):
-        s1 = min(n_frames, s0 + block)
-        L = np.empty((n_joints, s1 - s0, 4, 4))
-        L[:, :, 3, :3] = 0.0
-        L[:, :, 3, 3] = 1.0
-        yield s0, s1, L
+def frame_blocks(n_frames: int, block: int = FK_BLOCK):
+    """``(start, stop)`` of consecutive blocks of at most ``block`` frames."""
+    return [(s0, min(n_frames, s0 + block)) for s0 in range(0, n_frames, block)]
 
 
-def fk_affine(parents: np.ndarray, L: np.ndarray) -> np.ndarray:
-    """World transforms (J, T, 3, 4) ``[R | p]`` from joint-major local transforms
-    ``L`` (J, T, 4, 4): one matmul per joint, ``W[j] = W[parent] @ L[j]``."""
-    J, T = L.shape[:2]
-    W = np.empty((J, T, 3, 4))
-    for j, p in enumerate(parents.tolist()):
+def fk_columns(parents, rotations: np.ndarray, translations: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """World rotations (3, 3, J, T) and positions (3, J, T) from local ones laid out frames-last:
+    ``rotations[a, b, j]`` is entry (a, b) of joint j's local rotation over the frames,
+    ``translations[a, j]`` its local translation.
+
+    One loop over joints; each step is a few whole-array multiplications and additions over
+    the frames. The arithmetic is fixed: entry (a, c) of ``parent_R @ local_R`` is
+    ``(p[a,0] l[0,c] + p[a,1] l[1,c]) + p[a,2] l[2,c]`` and a position is
+    ``parent_pos + ((p[a,0] t[0] + p[a,1] t[1]) + p[a,2] t[2])``, so the result is the same
+    on every machine (no BLAS kernel is involved) and equals the plain loop of
+    :func:`mocapbench.testing.kinematics.forward_kinematics_reference` bit for bit.
+    """
+    world_r = np.empty_like(rotations)
+    world_p = np.empty_like(translations)
+    for j, p in enumerate(np.asarray(parents).tolist()):
         if p < 0:
-            W[j] = L[j, :, :3]
-        else:
-            np.matmul(W[p], L[j], out=W[j])
-    return W
+            world_r[:, :, j] = rotations[:, :, j]
+            world_p[:, j] = translations[:, j]
+            continue
+        A, B, t = world_r[:, :, p], rotations[:, :, j], translations[:, j]
+        out = world_r[:, :, j]
+        np.multiply(A[:, 0, None], B[0], out=out)
+        out += A[:, 1, None] * B[1]
+        out += A[:, 2, None] * B[2]
+        acc = A[:, 0] * t[0]
+        acc += A[:, 1] * t[1]
+        acc += A[:, 2] * t[2]
+        np.add(world_p[:, p], acc, out=world_p[:, j])
+    return world_r, world_p
 
 
 def forward_kinematics(parents, local_rotations, local_translations, return_rotations: bool = False
@@ -206,8 +218,8 @@ def forward_kinematics(parents, local_rotations, local_translations, return_rota
 
     ``parents`` (J,) holds each joint's parent index (-1 for a root); a parent comes before
     its children. A root's translation is its world position. With ``return_rotations`` the
-    world rotations (T, J, 3, 3) come back too. A loop over joints (and over blocks of
-    :data:`FK_BLOCK` frames, to stay in cache); every step is vectorized over frames.
+    world rotations (T, J, 3, 3) come back too. Blocks of :data:`FK_BLOCK` frames through
+    :func:`fk_columns` (the same values as the plain reference loop, bit for bit).
     """
     parents = check_tree(parents)
     R = np.asarray(local_rotations, dtype=np.float64)
@@ -218,11 +230,10 @@ def forward_kinematics(parents, local_rotations, local_translations, return_rota
     T = R.shape[0]
     pos = np.empty((T, J, 3))
     rot = np.empty((T, J, 3, 3)) if return_rotations else None
-    for s0, s1, L in affine_blocks(J, T):
-        L[:, :, :3, :3] = R[s0:s1].transpose(1, 0, 2, 3)
-        L[:, :, :3, 3] = t[s0:s1].transpose(1, 0, 2)
-        W = fk_affine(parents, L)
-        pos[s0:s1] = W[..., 3].transpose(1, 0, 2)
+    for s0, s1 in frame_blocks(T):
+        world_r, world_p = fk_columns(parents, np.ascontiguousarray(R[s0:s1].transpose(2, 3, 1, 0)),
+                                      np.ascontiguousarray(t[s0:s1].transpose(2, 1, 0)))
+        pos[s0:s1] = world_p.transpose(2, 1, 0)
         if rot is not None:
-            rot[s0:s1] = W[..., :3].transpose(1, 0, 2, 3)
+            rot[s0:s1] = world_r.transpose(3, 2, 0, 1)
     return (pos, rot) if return_rotations else pos

@@ -1,0 +1,157 @@
+"""The vectorised MOTION reader (datasets.bvh_numbers) against the exact slow path and float(),
+and the one forward kinematics against the plain reference loop, bit for bit."""
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mocapbench.datasets import bvh, bvh_numbers
+from mocapbench.datasets.kinematics import euler_to_matrix, forward_kinematics
+from mocapbench.testing.bvh_samples import cmu_style_bvh
+from mocapbench.testing.kinematics import forward_kinematics_reference
+
+
+def bits(a):
+    return np.asarray(a, dtype=np.float64).view(np.uint64)
+
+
+def slow_path(text: str) -> np.ndarray:
+    """The exact reader as it was before the vectorised one: numpy's loadtxt on the block."""
+    block = text[text.index("Frame Time"):].split("\n", 1)[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2)
+
+
+def block_of(tokens, per_line):
+    lines = [" ".join(tokens[i:i + per_line]) for i in range(0, len(tokens), per_line)]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def parse(tokens, per_line=None):
+    per_line = per_line or len(tokens)
+    return bvh_numbers.parse_block(block_of(tokens, per_line), len(tokens) // per_line, per_line)
+
+
+# -- the shared clips ----------------------------------------------------------------------
+def test_every_shared_clip_reads_bit_for_bit_as_the_exact_path(bandai_files):
+    for path in bandai_files:
+        text = path.read_text()
+        b = bvh.loads(text, path=str(path))
+        block = text[text.index("Frame Time"):].split("\n", 1)[1].encode()
+        fast = bvh_numbers.parse_block(block, b.n_frames, b.skeleton.n_channels)
+        assert fast is not None, f"{path.name}: the vectorised reader did not vouch for it"
+        assert np.array_equal(bits(fast), bits(slow_path(text))), path.name
+        assert np.array_equal(bits(b.motion), bits(fast)), path.name
+        assert np.array_equal(bits(fast), bits([float(t) for t in block.split()]).reshape(fast.shape)), path.name
+
+
+# -- tokens, against float() -----------------------------------------------------------------
+def test_hand_picked_tokens():
+    toks = ["0", "-0", "+0", "-0.0", "0.5", ".5", "-.5", "5.", "+5", "007", "-0.000001", "123456789012345",
+            "1e5", "1E-5", "-3.38756e-05", "5.1072e-06", "2.5e+3", "1.e2", "-9.99999e-08", "92.1273",
+            "9007199254740993", "0.1", "0.30000000000000004", "1e22", "1e-22", "4.9e-324", "1.7976931348623157e308"]
+    got = parse(toks)
+    assert got is not None
+    assert np.array_equal(bits(got[0]), bits([float(t) for t in toks]))
+    assert np.signbit(got[0, 1]) and np.signbit(got[0, 3]) and not np.signbit(got[0, 2])
+
+
+def test_tokens_beyond_the_vectorised_range_go_through_float():
+    # 20 digits, 17 digits, exponents past 22, 4-digit exponents: read one by one, exactly.
+    toks = ["12345678901234567890", "0.12345678901234567", "-1.5e-30", "3e300", "1e0100", "2.2250738585072014e-308",
+            "123456789.123456789", "1" * 40]
+    got = parse(toks)
+    assert np.array_equal(bits(got[0]), bits([float(t) for t in toks]))
+
+
+@pytest.mark.parametrize("bad", ["1.2.3", "1e", "1e+", "--1", "+-1", "1-2", "1e5.5", "1e5e5", "e5", ".", "-", "-.",
+                                 "nan", "inf", "-inf", "0x10", "1_0", "1,5", "1/2", "٣", "1e5-", ".e5", "1..", "abc"])
+def test_a_token_that_is_not_a_number_is_not_vouched_for(bad):
+    assert parse(["1.5", bad, "2"]) is None
+
+
+def test_a_control_byte_is_not_a_separator():
+    data = b"1 2\x0c3\n4 5 6\n"
+    assert bvh_numbers.parse_block(data, 2, 3) is None
+    assert bvh_numbers.parse_block(b"1 2\t3\r\n4  5 6\n\n", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]
+
+
+def test_one_frame_per_line():
+    assert bvh_numbers.parse_block(b"1 2 3 4\n5 6\n", 2, 3) is None  # a frame across lines
+    assert bvh_numbers.parse_block(b"1 2 3 4 5 6\n", 2, 3) is None  # two frames on a line
+    assert bvh_numbers.parse_block(b"1 2 3\n4 5 6\n7 8 9\n", 2, 3) is None  # too many values
+    assert bvh_numbers.parse_block(b"\n\n1 2 3\n\n4 5 6", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]
+
+
+digits = st.text("0123456789", min_size=0, max_size=20)
+token = st.builds(
+    lambda sign, int_part, dot, frac, exp: sign + int_part + dot + frac + exp,
+    st.sampled_from(["", "-", "+"]), digits, st.sampled_from(["", "."]), digits,
+    st.one_of(st.just(""), st.builds(lambda e, s, d: e + s + d, st.sampled_from("eE"), st.sampled_from(["", "-", "+"]),
+                                     st.text("0123456789", min_size=1, max_size=4))))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(token, min_size=1, max_size=40), st.integers(1, 4))
+def test_generated_tokens_read_as_float_reads_them(tokens, rows):
+    tokens = tokens * rows
+    got = parse(tokens, per_line=len(tokens) // rows)
+    valid = all(bvh._NUMBER_RE.match(t) for t in tokens)
+    if not valid:
+        assert got is None
+        return
+    assert got is not None
+    assert np.array_equal(bits(got.ravel()), bits([float(t) for t in tokens]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=1, max_size=30),
+       st.sampled_from(["{!r}", "{:.6g}", "{:.10g}", "{:.6f}", "{:e}"]))
+def test_numbers_as_writers_print_them(values, fmt):
+    tokens = [fmt.format(v) for v in values]
+    got = parse(tokens)
+    assert np.array_equal(bits(got[0]), bits([float(t) for t in tokens]))
+
+
+# -- through loads -----------------------------------------------------------------------------
+def test_loads_reads_fallback_files_exactly():
+    text = cmu_style_bvh(n_frames=5, fps=120, seed=0)
+    head, block = text.split("Frame Time", 1)
+    time_line, rows = block.split("\n", 1)
+    rows = rows.strip().split("\n")
+    odd = rows[1].split()
+    odd[3], odd[4] = "1.2345678901234567890123", "-7.5e-40"  # a long mantissa, an exponent past 22
+    rows[1] = "  ".join(odd)
+    text2 = head + "Frame Time" + time_line + "\n" + "\n".join(rows) + "\n"
+    b = bvh.loads(text2)
+    assert np.array_equal(bits(b.motion), bits(slow_path(text2)))
+    assert b.motion[1, 3] == float("1.2345678901234567890123") and b.motion[1, 4] == -7.5e-40
+
+
+# -- forward kinematics -----------------------------------------------------------------------
+def test_forward_kinematics_is_the_reference_loop_bit_for_bit():
+    rng = np.random.default_rng(3)
+    parents = np.array([-1, 0, 1, 2, 1, 4, 0, 6, 7, 7])
+    T, J = 2500, parents.size  # more than one block of frames
+    R = euler_to_matrix(rng.uniform(-180, 180, (T, J, 3)), "ZXY")
+    t = rng.normal(0, 10, (T, J, 3))
+    pos, glob = forward_kinematics(parents, R, t, return_rotations=True)
+    ref_pos, ref_glob = forward_kinematics_reference(parents, R, t, return_rotations=True)
+    assert np.array_equal(pos, ref_pos) and np.array_equal(glob, ref_glob)
+
+
+def test_bvh_positions_are_the_reference_loop_bit_for_bit():
+    b = bvh.loads(cmu_style_bvh(n_frames=40, fps=120, seed=2))
+    pos, rot = b.fk(end_sites=True)
+    J = b.skeleton.n_joints
+    ref_pos, ref_rot = forward_kinematics_reference(b.skeleton.parents, b.local_rotations(), b.local_translations(),
+                                                    return_rotations=True)
+    assert np.array_equal(pos[:, :J], ref_pos) and np.array_equal(rot, ref_rot)
+    assert np.array_equal(b.positions(end_sites=True), pos)
+    # An End Site is its parent's position plus the parent's rotation of its offset.
+    for e, (parent, offset) in enumerate(b.skeleton.end_sites):
+        np.testing.assert_allclose(pos[:, J + e], ref_pos[:, parent] + ref_rot[:, parent] @ offset, atol=1e-12)
