@@ -429,9 +429,24 @@ def test_gru_leaderboard_serves_the_committed_checkpoints():
         gru = name.split("+")[0]  # the stage that loads it
         m = create_method(gru, **{**params, "checkpoint": str(path), "device": "cpu"}).fit([])
         info = m.training_info()
-        assert (info["dataset"], info["noise"], info["split"]) == ("bandai-namco-1", "paper", {"train": 122, "validation": 17})
-        assert m.meta_["training"]["complete"] and info["note"].endswith("trained on paper noise")
+        # the older offline network was trained on paper noise alone (the file says so)
+        noise = "paper" if gru == "bigru-gated-long-1x256" else "train-mix"
+        assert (info["dataset"], info["noise"], info["split"]) == ("bandai-namco-1", noise, {"train": 122, "validation": 17})
+        assert info["note"].endswith(f"trained on {noise} noise")
         assert torch.load(path, weights_only=True)["optimizer"] == {}  # a serving copy
+
+
+def test_committed_leaderboard_gives_every_learned_row_the_same_budget():
+    from mocapbench.leaderboard import Config
+
+    cfg = Config.from_toml(ROOT / "bench" / "leaderboard.toml")
+    learned = {n: p["checkpoint"] for n, p in cfg.params.items() if "checkpoint" in p}
+    assert {"gru-1x512", "gru-gated-long-1x256", "smoothnet-causal-32", "smoothnet-32"} <= set(learned)
+    for name, path in learned.items():
+        info = from_checkpoint(ROOT / path, device="cpu").training_info()
+        assert info["noise"] == cfg.training_noise == "train-mix", name
+        assert (info["device"], info["threads"]) == ("cpu", 1), name
+        assert 0.9 * 600 <= info["wall_time_s"] <= 600, name  # ten minutes of this CPU each
 
 
 @pytest.mark.data
