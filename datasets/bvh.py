@@ -26,6 +26,7 @@ import functools
 import math
 import re
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple, Union
@@ -386,7 +387,7 @@ def load_skeleton(path) -> BVHSkeleton:
     m = _MOTION_RE.search(text)
     if m is None:
         raise BVHError("no MOTION section", path=str(path), line=_n_lines(text))
-    return _parse_hierarchy(text[: m.start()], str(path))
+    return _hierarchy(text[: m.start()], str(path))
 
 
 def loads(text: str, path: str = "<string>") -> BVH:
@@ -396,7 +397,7 @@ def loads(text: str, path: str = "<string>") -> BVH:
         if not text.strip():
             raise BVHError("empty file; a BVH file starts with HIERARCHY", path=path, line=1)
         raise BVHError("no MOTION section", path=path, line=_n_lines(text))
-    skeleton = _parse_hierarchy(text[: m.start()], path)
+    skeleton = _hierarchy(text[: m.start()], path)
     motion_line = text.count("\n", 0, m.start()) + 1
     n_frames, frame_time, block, block_line = _parse_motion_header(text, m.end(), motion_line, path)
     motion = _parse_motion_block(block, block_line, skeleton.n_channels, n_frames, path)
@@ -434,8 +435,30 @@ class _Block:
         return f"End Site of {self.name!r}" if self.kind == "End Site" else f"joint {self.name!r}"
 
 
-def _parse_hierarchy(header: str, path: str) -> BVHSkeleton:
-    """One pass over the lines. A keyword's arguments (a name, OFFSET's three numbers,
+#: HIERARCHY texts parsed lately and their skeletons: a session's files mostly share a few
+#: skeletons (the shared data has 5 among 174 files), so each is parsed once.
+_HIERARCHIES: "OrderedDict[str, BVHSkeleton]" = OrderedDict()
+_HIERARCHIES_KEPT = 32
+
+
+def _hierarchy(header: str, path: str) -> BVHSkeleton:
+    """The skeleton of a HIERARCHY text: a copy of the one parsed before from the same text,
+    else :func:`_parse_hierarchy` (a text that warns or fails is never kept, so its
+    warning or error comes every time, naming its own file)."""
+    hit = _HIERARCHIES.get(header)
+    if hit is not None:
+        _HIERARCHIES.move_to_end(header)
+        return hit.copy()
+    skeleton, warned = _parse_hierarchy(header, path)
+    if not warned:
+        _HIERARCHIES[header] = skeleton.copy()
+        if len(_HIERARCHIES) > _HIERARCHIES_KEPT:
+            _HIERARCHIES.popitem(last=False)
+    return skeleton
+
+
+def _parse_hierarchy(header: str, path: str) -> Tuple[BVHSkeleton, bool]:
+    """The skeleton, and whether it warned (see :data:`HUGE_VALUE`). One pass over the lines. A keyword's arguments (a name, OFFSET's three numbers,
     CHANNELS' count and names) sit on its own line; braces may share lines with anything."""
     names: List[str] = []
     parents: List[int] = []
@@ -575,7 +598,8 @@ def _parse_hierarchy(header: str, path: str) -> BVHSkeleton:
         raise err("no ROOT in HIERARCHY", last)
     if huge is not None:
         _warn_huge(path, huge[0], f"{huge[1]}: {huge[2]:g}", huge_count)
-    return BVHSkeleton(names, np.array(parents), np.array(offsets).reshape(-1, 3), channels, end_sites)
+    skeleton = BVHSkeleton(names, np.array(parents), np.array(offsets).reshape(-1, 3), channels, end_sites)
+    return skeleton, huge is not None
 
 
 _CHANNEL_LISTS: Dict[Tuple[str, ...], Tuple[str, ...]] = {}  # channel lists seen (most files use one or two)

@@ -155,3 +155,20 @@ def test_bvh_positions_are_the_reference_loop_bit_for_bit():
     # An End Site is its parent's position plus the parent's rotation of its offset.
     for e, (parent, offset) in enumerate(b.skeleton.end_sites):
         np.testing.assert_allclose(pos[:, J + e], ref_pos[:, parent] + ref_rot[:, parent] @ offset, atol=1e-12)
+
+
+# -- the HIERARCHY parsed once per text ----------------------------------------------------------
+def test_a_repeated_hierarchy_gives_an_equal_independent_skeleton():
+    text = cmu_style_bvh(n_frames=3, fps=120, seed=4)
+    a, b = bvh.loads(text), bvh.loads(text)
+    assert a.skeleton is not b.skeleton and a.skeleton.names == b.skeleton.names
+    np.testing.assert_array_equal(a.skeleton.offsets, b.skeleton.offsets)
+    a.skeleton.offsets[0, 0] += 1.0  # a caller's change does not reach the next load
+    assert bvh.loads(text).skeleton.offsets[0, 0] == b.skeleton.offsets[0, 0]
+
+
+def test_a_hierarchy_that_warns_warns_on_every_load():
+    text = cmu_style_bvh(n_frames=2, fps=120, seed=4).replace("OFFSET 0.00000", "OFFSET 5000000.0", 1)
+    for _ in range(2):
+        with pytest.warns(bvh.BVHWarning, match="exceeds"):
+            bvh.loads(text, path="huge.bvh")
