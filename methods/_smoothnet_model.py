@@ -149,12 +149,19 @@ class Stream:
     ``window`` frames have come, the window is padded with the first frame, as the whole
     clip's edge padding does. Each joint's last observed value is carried, the centre of a
     channel with no observation in its window (the training mean before its first one).
+
+    The network runs on ``threads`` torch threads (default 1; torch's own setting is restored
+    after each frame): one window's products are too small to gain from more, and on a loaded
+    CPU a frame's pass then waits on the threads' barrier (tens of milliseconds where one
+    thread takes about one: see bench/live_latency.py).
     """
 
-    def __init__(self, net: SmoothNet, device):
+    def __init__(self, net: SmoothNet, device, threads: int = 1):
         if not net.causal:
             raise MocapbenchError("a centred SmoothNet estimates each frame from later frames too: it cannot stream")
-        self.net, self.device = net.eval(), device
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise InputError(f"threads must be a positive number of torch threads, got {threads!r}")
+        self.net, self.device, self.threads = net.eval(), device, threads
         j, w = net.n_joints, net.window
         self._x = torch.zeros((2 * w, j, 3), dtype=torch.float32, device=device)
         self._m = torch.zeros((2 * w, j), dtype=torch.bool, device=device)
@@ -184,6 +191,13 @@ class Stream:
             self._m[k] = self._m[k + w] = mt
         self._held = torch.where(mt.unsqueeze(-1), xt, self._held)
         self.t += 1
-        est, _, _ = self.net(self._x[None, k + 1:k + 1 + w], self._m[None, k + 1:k + 1 + w],
-                             fallback=self._held[None])
+        before = torch.get_num_threads()
+        if before != self.threads:
+            torch.set_num_threads(self.threads)
+        try:
+            est, _, _ = self.net(self._x[None, k + 1:k + 1 + w], self._m[None, k + 1:k + 1 + w],
+                                 fallback=self._held[None])
+        finally:
+            if before != self.threads:
+                torch.set_num_threads(before)
         return est[0, 0].double().cpu().numpy()

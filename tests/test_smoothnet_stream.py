@@ -65,3 +65,25 @@ def test_a_centred_smoothnet_does_not_stream():
         method.stream(SK, FPS)
     with pytest.raises(live.NotStreamableError, match="offline"):
         live.StreamDenoiser(method, SK, FPS)
+
+
+def test_a_frame_runs_on_one_torch_thread_and_leaves_torch_as_it_was(monkeypatch):
+    method = _method()
+    st = method.stream(SK, FPS)
+    seen = []
+    forward = type(method.net_).forward
+
+    def spy(self, *args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return forward(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(method.net_), "forward", spy)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        noisy, mask = _inputs(100)
+        for t in range(5):
+            st.step(noisy[t], mask[t])
+        assert seen == [1] * 5 and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
