@@ -250,3 +250,17 @@ def test_without_out_a_rerun_writes_a_fresh_folder(tmp_path, monkeypatch, capsys
     assert (tmp_path / "mocapbench-results-2" / "results.jsonl").exists()
     out = capsys.readouterr().out
     assert "mocapbench-results-2/results.jsonl" in out and "mCE" in out  # the headline is printed
+
+
+def test_condition_of_names_scenario_and_severity():
+    assert leaderboard.condition_of("gaps@3") == ("gaps", 3)
+    assert leaderboard.condition_of("mixed@0") == ("clean", 0)
+    assert leaderboard.condition_of("clean") == ("clean", 0)
+    assert leaderboard.condition_of("paper") == ("paper", None)
+
+
+def test_a_cell_score_reports_its_throughput():
+    from mocapbench.evaluation import CellScore
+
+    assert CellScore(clips={}, frames=300, seconds=1.5).fps == 200.0
+    assert CellScore(clips={}, frames=300, seconds=0.0).fps == float("inf")

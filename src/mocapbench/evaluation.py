@@ -6,6 +6,7 @@ defaults)."""
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
@@ -148,9 +149,23 @@ def prepare_method(name: str, params: Optional[Dict[str, Any]] = None, *, datase
     return method, info
 
 
-def run_cell(model, test_clips: Sequence, noise: str, seed: int) -> Dict[str, Any]:
-    """Corrupt every test clip with (noise, seed), denoise, score. Returns per-clip metrics and
-    the denoising throughput."""
+@dataclass(frozen=True)
+class CellScore:
+    """One model scored on test clips under one (noise, seed): per-clip metrics and the time
+    denoising took."""
+
+    clips: Dict[str, Dict[str, float]]  #: {clip: {metric: value}}
+    frames: int
+    seconds: float  #: spent in ``denoise`` only
+
+    @property
+    def fps(self) -> float:
+        """Denoising throughput (frames/s); infinite when no measurable time passed."""
+        return self.frames / self.seconds if self.seconds > 0 else float("inf")
+
+
+def run_cell(model, test_clips: Sequence, noise: str, seed: int) -> CellScore:
+    """Corrupt every test clip with (noise, seed), denoise, score."""
     per_clip: Dict[str, Dict[str, float]] = {}
     frames, seconds = 0, 0.0
     for clip in test_clips:
@@ -160,8 +175,7 @@ def run_cell(model, test_clips: Sequence, noise: str, seed: int) -> Dict[str, An
         seconds += time.perf_counter() - start
         frames += clip.n_frames
         per_clip[clip.name] = score_arrays(sample.clean, pred, clip.skeleton)
-    return {"clips": per_clip, "frames": frames, "seconds": seconds,
-            "fps": frames / seconds if seconds > 0 else float("inf")}
+    return CellScore(clips=per_clip, frames=frames, seconds=seconds)
 
 
 def evaluate(method: str, dataset: str, noise: str = "paper", seeds: Iterable[int] = (0,),
@@ -180,11 +194,11 @@ def evaluate(method: str, dataset: str, noise: str = "paper", seeds: Iterable[in
     seeds = list(seeds)
     runs = [run_cell(model, clips, noise, s) for s in seeds]
     per_clip = {
-        c.name: {m: float(np.mean([r["clips"][c.name][m] for r in runs])) for m in runs[0]["clips"][c.name]}
+        c.name: {m: float(np.mean([r.clips[c.name][m] for r in runs])) for m in runs[0].clips[c.name]}
         for c in clips
     }
-    frames = sum(r["frames"] for r in runs)
-    seconds = sum(r["seconds"] for r in runs)
+    frames = sum(r.frames for r in runs)
+    seconds = sum(r.seconds for r in runs)
     return {
         "method": method, "params": params or {}, "dataset": dataset,
         "train_dataset": train_dataset or dataset, "noise": noise, "seeds": seeds,

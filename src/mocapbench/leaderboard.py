@@ -249,9 +249,9 @@ def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
         protocol=job["protocol"], method=job["method"], label=job["label"], params=job["params"],
         dataset=job["dataset"], train_dataset=job["train_dataset"], noise=job["noise"],
         scenario=scenario, severity=severity, fit_noise=job["fit_noise"], seed=job["seed"],
-        causal=bool(model.causal), fps=out["fps"], frames=out["frames"],
+        causal=bool(model.causal), fps=out.fps, frames=out.frames,
         fit_seconds=fit_meta.get("fit_seconds"), fit_key=job["fit_key"], tuned=_chosen(fit_meta.get("tuning")),
-        metrics=mean_over_clips(out["clips"]), clips=out["clips"], training=_training_info(model),
+        metrics=mean_over_clips(out.clips), clips=out.clips, training=_training_info(model),
     ).to_dict()
     cache.put_json("cells", job["key"], record)
     return record
