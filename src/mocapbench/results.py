@@ -45,6 +45,7 @@ _INTEGER = _Check(lambda v: isinstance(v, int) and not isinstance(v, bool), "an 
 _TEXT = _Check(lambda v: isinstance(v, str), "a string")
 _FLAG = _Check(lambda v: isinstance(v, bool), "true or false")
 _OBJECT = _Check(lambda v: isinstance(v, dict), "an object")
+_PLAIN_NUMBERS = {float, int}  # exact types: a bool is an int subclass, and no number
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -167,6 +168,8 @@ def _from_schema_1(d: Dict[str, Any], where: str) -> Dict[str, Any]:
 
 
 def _check_numbers(values: Dict[str, Any], what: str) -> None:
+    if set(map(type, values.values())) <= _PLAIN_NUMBERS:  # the usual case, checked fast
+        return
     for name, v in values.items():
         if not _NUMBER(v):
             raise MocapbenchError(f"{what} {name!r} must be a number, got {_kind(v)}")
