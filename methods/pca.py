@@ -106,8 +106,12 @@ def robust_project(
     observed = np.asarray(observed, dtype=bool)
     xc = np.where(observed[..., None], x - mean, 0.0).reshape(n, 3 * u_count)
     flat_basis = np.ascontiguousarray(basis.reshape(3 * u_count, k))
-    # Per-unit Gram blocks: the normal matrix of a row is sum_u w_u B_u^T B_u, a matmul.
-    gram = np.einsum("uck,ucl->ukl", basis, basis).reshape(u_count, k * k)
+    # Per-unit Gram blocks: the normal matrix of a row is sum_u w_u B_u^T B_u, a matmul; the
+    # blocks are symmetric, so only their upper triangles are summed.
+    upper = np.triu_indices(k)
+    gram = np.einsum("uck,ucl->ukl", basis, basis)[:, upper[0], upper[1]]
+    full = np.empty((k, k), dtype=np.intp)  # entry (i, j) of a block -> its place in the triangle
+    full[upper] = full[upper[::-1]] = np.arange(upper[0].size)
     prior = JITTER * np.eye(k)
     if ridge > 0.0:
         prior = prior + np.diag(ridge / np.maximum(np.asarray(variance, dtype=np.float64), 1e-300))
@@ -118,21 +122,23 @@ def robust_project(
     rows = max(64, PROJECT_BLOCK // (k * k))
     for lo in range(0, n, rows):
         hi = min(n, lo + rows)
-        _irls_rows(xc[lo:hi], observed[lo:hi], w[lo:hi], recon[lo:hi], flat_basis, gram, prior, scale, weight,
-                   n_iter, tol)
+        _irls_rows(xc[lo:hi], observed[lo:hi], w[lo:hi], recon[lo:hi], flat_basis, gram, full.ravel(), prior, scale,
+                   weight, n_iter, tol)
     return recon.reshape(n, u_count, 3) + mean, w
 
 
-def _irls_rows(xc, observed, w, recon, flat_basis, gram, prior, scale, weight, n_iter, tol) -> None:
+def _irls_rows(xc, observed, w, recon, flat_basis, gram, full, prior, scale, weight, n_iter, tol) -> None:
     """IRLS for the rows of one block, in place: ``xc`` (N, 3U) centred points, ``w`` (N, U)
-    starting weights, ``recon`` (N, 3U) receives the centred reconstruction."""
+    starting weights, ``recon`` (N, 3U) receives the centred reconstruction; ``gram`` (U, m)
+    holds the upper triangles of the per-unit Gram blocks, ``full`` (k * k,) the place in
+    that triangle of every entry of a block."""
     k = flat_basis.shape[1]
     u_count = w.shape[1]
     active = None  # None: every row (its weights changed since its last solve)
     for it in range(n_iter + 1):
         wa = w if active is None else w[active]
         xa = xc if active is None else xc[active]
-        a = (wa @ gram).reshape(-1, k, k)
+        a = np.take(wa @ gram, full, axis=1).reshape(-1, k, k)  # the triangles, mirrored (C order)
         a += prior
         b = (np.repeat(wa, 3, axis=1) * xa) @ flat_basis
         z = np.linalg.solve(a, b[..., None])[..., 0]
