@@ -136,6 +136,8 @@ def test_a_wrong_typed_metric_names_the_file_line_and_metric(tmp_path):
     (lambda d: d.update(severity="3"), "record field 'severity' must be an integer or null, got '3'"),
     (lambda d: d.update(metrics=[1.0]), "record field 'metrics' must be an object, got a list"),
     (lambda d: d.update(colour="red"), "unknown record field 'colour'"),
+    (lambda d: d.update(clips=None), "record field 'clips' must be an object, got null"),
+    (lambda d: d.update(training=None), "record field 'training' must be an object, got null"),
     (lambda d: d.pop("fit_key"), "a record with per-clip detail ('clips') needs 'fit_key'"),
     (lambda d: d.pop("clips"), "'scenario' comes with per-clip detail, but the record has no 'clips'"),
 ])

@@ -132,7 +132,7 @@ class Record:
             if not check(value):
                 raise MocapbenchError(f"{where}: record field {name!r} must be {check.what}, got {_kind(value)}")
         _check_numbers(d["metrics"], f"{where}: metric")
-        if d.get("clips") is not None:
+        if detailed:
             for clip, values in d["clips"].items():
                 if not isinstance(values, dict):
                     raise MocapbenchError(f"{where}: clip {clip!r} must be an object of metrics, got {_kind(values)}")
@@ -152,7 +152,7 @@ _CHECKS: Dict[str, _Check] = {
     "train_dataset": _TEXT.or_null(), "noise": _TEXT, "scenario": _TEXT.or_null(), "severity": _INTEGER.or_null(),
     "fit_noise": _TEXT.or_null(), "seed": _INTEGER, "causal": _FLAG, "fps": _NUMBER.or_null(),
     "frames": _INTEGER.or_null(), "fit_seconds": _NUMBER.or_null(), "fit_key": _TEXT.or_null(),
-    "tuned": _OBJECT.or_null(), "metrics": _OBJECT, "clips": _OBJECT.or_null(), "training": _OBJECT.or_null(),
+    "tuned": _OBJECT.or_null(), "metrics": _OBJECT, "clips": _OBJECT, "training": _OBJECT,
 }
 
 
