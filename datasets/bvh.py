@@ -794,9 +794,14 @@ def dumps(bvh: BVH, digits: int = 10) -> str:
         return head
     if C == 0:
         return head + "\n" * T
-    # One C-level formatting call for the whole block.
-    row = " ".join([f"%.{digits}g"] * C) + "\n"
-    return head + (row * T) % tuple(bvh.motion.ravel().tolist())
+    # One C-level formatting call for the whole block. A column that holds one value in every
+    # frame (a joint's position channels that only repeat its OFFSET, in most exports) is
+    # formatted once, into the line's template: the same text, half the calls on such files.
+    motion = bvh.motion
+    fmt = f"%.{digits}g"
+    constant = (motion.view(np.uint64) == motion[0].view(np.uint64)).all(axis=0)  # bit for bit: 0 vs -0
+    row = " ".join((fmt % v).replace("%", "%%") if c else fmt for v, c in zip(motion[0].tolist(), constant)) + "\n"
+    return head + (row * T) % tuple(motion[:, ~constant].ravel().tolist())
 
 
 def write_atomic(path, data: Union[str, bytes], overwrite: bool = False) -> Path:

@@ -172,3 +172,32 @@ def test_a_hierarchy_that_warns_warns_on_every_load():
     for _ in range(2):
         with pytest.warns(bvh.BVHWarning, match="exceeds"):
             bvh.loads(text, path="huge.bvh")
+
+
+# -- the writer: constant columns formatted once, the same text ---------------------------------------
+def one_format_per_value(b, digits=10):
+    """The MOTION text as one ``%`` per value writes it (the writer's reference)."""
+    T, C = b.motion.shape
+    return ((" ".join([f"%.{digits}g"] * C) + "\n") * T) % tuple(b.motion.ravel().tolist())
+
+
+@pytest.mark.parametrize("digits", [3, 10, 17])
+def test_the_motion_text_is_one_format_per_value(digits):
+    b = bvh.loads(cmu_style_bvh(n_frames=30, fps=120, seed=5))
+    m = b.motion.copy()
+    m[:, 1] = 7.25  # constant columns: a number, zero and minus zero (different text), a percent-free nan
+    m[:, 2] = -0.0
+    m[:, 3] = 0.0
+    m[:, 4] = np.nan
+    m[5, 5] = -0.0  # a column constant but for the sign of one zero is not constant
+    m[:, 5] = np.where(np.arange(30) == 5, -0.0, 0.0)
+    b.motion = m
+    text = bvh.dumps(b, digits=digits)
+    assert text.split("Frame Time:", 1)[1].split("\n", 1)[1] == one_format_per_value(b, digits)
+    assert " 7.25 -0 0 nan " in text
+
+
+def test_shared_clips_write_as_one_format_per_value(bandai_files):
+    for path in bandai_files[::10]:
+        b = bvh.load(path)
+        assert bvh.dumps(b).split("Frame Time:", 1)[1].split("\n", 1)[1] == one_format_per_value(b), path.name
