@@ -38,8 +38,8 @@ import numpy as np
 
 from ._rotations import kabsch, log_so3, rotation_between
 
-CHUNK = 512  # frames per batch on a body-sized skeleton: keeps the working arrays in cache
-CHUNK_VALUES = 512 * 32  # frames x solvable joints per batch (fewer frames on huge skeletons)
+CHUNK = 1024  # frames per batch on a body-sized skeleton: keeps the working arrays in cache
+CHUNK_VALUES = 1024 * 32  # frames x solvable joints per batch (fewer frames on huge skeletons)
 SMALL_SCATTER = 48  # destinations up to which a sum over joints is a loop of slice additions
 
 
