@@ -14,9 +14,12 @@ What each peer does for "world positions":
   parent); note it ignores non-root position channels, so it is wrong on the shared data.
 * bvh: parses only (``Bvh(text)`` and the frames as a float array); no kinematics.
 
-``test_motion_text_to_floats`` times the number conversion alone by several exact routes
-(numpy's ``loadtxt``, which ``bvh.loads`` uses, ``fromstring``, ``split`` + array): the ratios
-of the others to ours, printed by ``test_ratios``, are why the reader keeps ``loadtxt``.
+``test_motion_text_to_floats`` times the number conversion alone by several exact routes: ours
+(``datasets.bvh_numbers.parse_block``, which ``bvh.loads`` takes), numpy's ``loadtxt`` (the exact
+slow path it falls back to), ``fromstring``, ``split`` + array; ``test_ratios`` prints each
+route's rate over ours. ``test_shared_clips`` has a ``slow-path`` case: the same loader with the
+vectorised reader switched off, so the two are compared in one run. ``test_save`` times
+``bvh.dumps`` + writing on the shared clips against one ``%`` per value (the text is the same).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import pytest
 
 from mocapbench.config import data_dir
 from mocapbench.datasets import bvh as ours
+from mocapbench.datasets import bvh_numbers
 from mocapbench.testing.bvh_samples import cmu_style_bvh
 
 #: Shared clips used (a spread of lengths); the suite skips them without MOCAPBENCH_DATA.
@@ -140,7 +144,18 @@ def bvh_parse_only(path):
     return np.array(mocap.frames, dtype=np.float64)
 
 
-IMPLS = {"ours": ours_positions, "bvhio": bvhio_positions, "bvhtoolbox": bvhtoolbox_positions, "bvh": bvh_parse_only}
+def slow_path_positions(path):
+    """Ours with the vectorised MOTION reader switched off: loadtxt, as before it."""
+    fast = ours.parse_block
+    ours.parse_block = lambda *args: None
+    try:
+        return ours.load(path).positions()
+    finally:
+        ours.parse_block = fast
+
+
+IMPLS = {"ours": ours_positions, "slow-path": slow_path_positions, "bvhio": bvhio_positions,
+         "bvhtoolbox": bvhtoolbox_positions, "bvh": bvh_parse_only}
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +176,7 @@ def _run(benchmark, impl, files, case, rounds, warm):
 
 # -- shared clips ---------------------------------------------------------------------
 @pytest.mark.parametrize("impl, subset, rounds", [
-    ("ours", "all", 15), ("bvh", "all", 3), ("bvhio", "all", 2),
+    ("ours", "all", 15), ("slow-path", "all", 7), ("bvh", "all", 3), ("bvhio", "all", 2),
     # bvhtoolbox is slow: it gets the two shortest clips, measured against ours on the same.
     ("ours", "short", 15), ("bvhtoolbox", "short", 1)])
 def test_shared_clips(benchmark, shared_files, tiny_file, impl, subset, rounds):
@@ -192,9 +207,15 @@ def _fromstring(block):
         return np.fromstring(block, dtype=np.float64, sep=" ")
 
 
+def _vectorised(block):
+    lines = [ln for ln in block.split("\n") if ln.strip()]
+    return bvh_numbers.parse_block(block.encode("ascii"), len(lines), len(lines[0].split()))
+
+
 #: Routes from the MOTION text to floats, all exact; "ours" is the one ``bvh.loads`` takes.
 MOTION_ROUTES = {
-    "ours": lambda block: np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2),
+    "ours": _vectorised,
+    "loadtxt": lambda block: np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2),
     "fromstring": _fromstring,
     "split-array": lambda block: np.array(block.split(), dtype=np.float64),
     "split-map-float": lambda block: np.fromiter(map(float, block.split()), dtype=np.float64),
@@ -207,13 +228,42 @@ def test_motion_text_to_floats(benchmark, shared_files, route):
     benchmark.group = "shared clips: MOTION text to floats"
     blocks = [_motion_block(f) for f in shared_files]
     fn = MOTION_ROUTES[route]
-    for b, f in zip(blocks, shared_files):  # every route reads the same numbers
-        np.testing.assert_array_equal(np.ravel(fn(b)), ours.load(f).motion.ravel())
+    for b, f in zip(blocks, shared_files):  # every route reads the same numbers, bit for bit
+        np.testing.assert_array_equal(np.ravel(fn(b)).view(np.uint64), ours.load(f).motion.ravel().view(np.uint64))
     n_frames = sum(_count_frames(f) for f in shared_files)
     benchmark.pedantic(lambda: [fn(b) for b in blocks], rounds=7, iterations=1)
     st = benchmark.stats.stats
     benchmark.extra_info.update(frames=n_frames, frames_per_s=round(n_frames / st.median))
     RESULTS[("motion-text", route)] = (n_frames, n_frames / st.median, n_frames / st.min)
+
+
+# -- writing ------------------------------------------------------------------------------------
+def _one_format_per_value(b):
+    T, C = b.motion.shape
+    return ((" ".join(["%.10g"] * C) + "\n") * T) % tuple(b.motion.ravel().tolist())
+
+
+SAVES = {
+    "ours": lambda b, path: ours.save(b, path, overwrite=True),
+    "one-format-per-value": lambda b, path: path.write_text(_one_format_per_value(b)),
+}
+
+
+@pytest.mark.parametrize("impl", list(SAVES))
+def test_save(benchmark, shared_files, tmp_path, impl):
+    """BVH save (``bvh.save``: text and an atomic write) on the shared clips."""
+    benchmark.group = "shared clips: save"
+    clips = [ours.load(f) for f in shared_files]
+    outs = [tmp_path / f"out{i}.bvh" for i in range(len(clips))]
+    fn = SAVES[impl]
+    n_frames = sum(b.n_frames for b in clips)
+    benchmark.pedantic(lambda: [fn(b, o) for b, o in zip(clips, outs)], rounds=7, iterations=1, warmup_rounds=1)
+    if impl == "ours":
+        for b, o in zip(clips, outs):  # what was written reads back to the same numbers
+            np.testing.assert_array_equal(ours.load(o).motion, ours.loads(ours.dumps(b)).motion)
+    st = benchmark.stats.stats
+    benchmark.extra_info.update(frames=n_frames, frames_per_s=round(n_frames / st.median))
+    RESULTS[("save", impl)] = (n_frames, n_frames / st.median, n_frames / st.min)
 
 
 def test_ratios(benchmark):
