@@ -141,6 +141,13 @@ def _ready(child: subprocess.Popen, what: str) -> None:
         raise SystemExit(f"{what} did not start (said {line!r}); run it alone with --serve to see why")
 
 
+def _report(child: subprocess.Popen, method: str) -> dict:
+    line = child.stdout.readline().strip()
+    if not line:
+        raise SystemExit(f"the stream child of {method} stopped without a report; run it alone with --serve")
+    return json.loads(line)
+
+
 def measure(methods: Sequence[str], fps: float, seconds: float, path: str, tmp: Path) -> List[dict]:
     """One replay source at ``fps`` for ``seconds``, and for every method at once one stream
     child cleaning it and one receiver child (the module docstring); a row per method."""
@@ -166,7 +173,7 @@ def measure(methods: Sequence[str], fps: float, seconds: float, path: str, tmp: 
         time.sleep(1.0)  # the receivers' and the children's subscriptions settle
         due: list = []
         live.replay(outlet, frames, fps, on_frame=lambda i, t: due.append(t))
-        reports = {m: json.loads(servers[m].stdout.readline()) for m in methods}
+        reports = {m: _report(servers[m], m) for m in methods}
         for m in methods:
             receivers[m].wait(seconds + 90.0)
     finally:
