@@ -29,7 +29,7 @@ def _run_record(**kw):
 # A small run-style file by hand: a header with every field, a plain record, a cross-noise record with a
 # severity, and a learned row's record with its training report.
 FIXTURE = "\n".join(json.dumps(x, separators=(",", ":")) for x in [
-    {"schema": 2, "created": "2026-01-01 00:00:00 UTC", "machine": {"cpus": 2}, "versions": {"numpy": "2.0"},
+    {"schema": SCHEMA, "created": "2026-01-01 00:00:00 UTC", "machine": {"cpus": 2}, "versions": {"numpy": "2.0"},
      "config": {"baseline": "identity"}, "timing": {}, "run": {"fits": 1, "fits_run": 1, "cells": 3, "cells_run": 3},
      "command": "mocapbench leaderboard --quick"},
     _run_record(),
