@@ -27,8 +27,6 @@ __all__ = ["parse_block", "MAX_TOKEN"]
 
 #: Longest token (bytes) the vectorised path reads; longer ones go through ``float()``.
 MAX_TOKEN = 16
-#: Tokens per chunk of the per-token work: its arrays stay in cache.
-_CHUNK = 1 << 15
 
 _U = np.uint64
 _ONES = _U(0x0101010101010101)
@@ -130,52 +128,76 @@ def _tokens(w0: np.ndarray, w1: np.ndarray, tail: np.ndarray, length: np.ndarray
 def parse_block(data: bytes, n_frames: int, n_channels: int) -> Optional[np.ndarray]:
     """The (n_frames, n_channels) values of a MOTION block's bytes (one frame per line, values
     separated by spaces or tabs), or ``None`` when the block is not such a block of plain
-    numbers (the caller's slow path then finds and reports the defect)."""
+    numbers (the caller's slow path then finds and reports the defect).
+
+    The work goes in slices of whole lines, about :data:`_SLICE` bytes each: every temporary
+    array stays small (in cache, and reused by the allocator instead of fresh pages)."""
     if n_frames <= 0 or n_channels <= 0:
         return None
     pad = b" " * 8 + data + b" " * (MAX_TOKEN + 1)
     a = np.frombuffer(pad, dtype=np.uint8)
-    space = a <= 32
-    newlines = np.flatnonzero(a == 10)
-    n_space = np.count_nonzero(space)
-    n_digit = np.count_nonzero((a - np.uint8(48)) < 10)
-    n_other = sum(np.count_nonzero(a == c) for c in b".-+")
-    n_e = np.count_nonzero((a | np.uint8(32)) == 101)
+    words = np.ndarray((a.size - 7,), dtype="<u8", buffer=pad, strides=(1,))  # words[i]: bytes i..i+7
+    out = np.empty((n_frames, n_channels))
+    cuts = [0]  # each slice starts on a line break (or the start)
+    while True:
+        cut = pad.find(b"\n", cuts[-1] + _SLICE)
+        if cut < 0:
+            break
+        cuts.append(cut)
+    cuts.append(a.size)
+    done = 0
+    for b0, b1 in zip(cuts[:-1], cuts[1:]):
+        got = _slice(pad, a, words, b0, b1, n_channels)
+        if got is None or done + got.shape[0] > n_frames:
+            return None
+        out[done:done + got.shape[0]] = got
+        done += got.shape[0]
+    return out if done == n_frames else None
+
+
+_SLICE = 1 << 17
+_NEWLINE, _TAB, _CR, _SPACE = np.uint8(10), np.uint8(9), np.uint8(13), np.uint8(32)
+_ZERO, _TEN, _DOT, _MINUS, _PLUS, _LOWER, _E = (np.uint8(c) for c in (48, 10, 46, 45, 43, 32, 101))
+
+
+def _slice(pad: bytes, a: np.ndarray, words: np.ndarray, b0: int, b1: int, n_channels: int) -> Optional[np.ndarray]:
+    """The frames of the whole lines from byte b0 to byte b1 (both separators, or the ends of
+    the padded block), or None."""
+    x = a[b0:b1 + 1]
+    space = x <= _SPACE
     # Separators are spaces, tabs and line ends; every other byte a digit, '.', '+', '-', 'e' or 'E'.
-    if n_space != np.count_nonzero(a == 32) + np.count_nonzero(a == 9) + np.count_nonzero(a == 13) + newlines.size:
+    n_space = np.count_nonzero(space)
+    newlines = np.flatnonzero(x == _NEWLINE)
+    if n_space != np.count_nonzero(x == _SPACE) + np.count_nonzero(x == _TAB) + np.count_nonzero(x == _CR) + newlines.size:
         return None
-    if n_space + n_digit + n_other + n_e != a.size:
+    n_digit = np.count_nonzero((x - _ZERO) < _TEN)
+    n_other = np.count_nonzero(x == _DOT) + np.count_nonzero(x == _MINUS) + np.count_nonzero(x == _PLUS)
+    if n_space + n_digit + n_other + np.count_nonzero((x | _LOWER) == _E) != x.size:
         return None
-    edges = np.flatnonzero(space[1:] != space[:-1]) + 1
+    edges = np.flatnonzero(space[1:] != space[:-1])
+    edges += b0 + 1
     starts, stops = edges[0::2], edges[1::2]
-    n = n_frames * n_channels
-    if starts.size != n:
+    if starts.size % n_channels:
         return None
+    n = starts.size
     # One frame per line: the first token after each line break starts a frame, and each
     # frame but the first starts right after a line break.
-    after = np.searchsorted(starts, newlines)
+    after = np.searchsorted(starts, newlines + b0)
     after = after[(after > 0) & (after < n)]
     breaks = after[np.r_[True, after[1:] != after[:-1]]] if after.size else after
-    if breaks.size != n_frames - 1 or not np.array_equal(breaks, np.arange(n_channels, n, n_channels)):
+    if breaks.size != max(n // n_channels - 1, 0) or not np.array_equal(breaks, np.arange(n_channels, n, n_channels)):
         return None
-
-    words = np.ndarray((a.size - 7,), dtype="<u8", buffer=pad, strides=(1,))  # words[i]: bytes i..i+7
     length = stops - starts
-    out = np.empty(n)
-    for c0 in range(0, n, _CHUNK):
-        c1 = min(n, c0 + _CHUNK)
-        s, e, ln = starts[c0:c1], stops[c0:c1], length[c0:c1]
-        short = ln <= MAX_TOKEN
-        k = slice(None) if short.all() else np.flatnonzero(short)  # longer ones: float() below
-        got = _tokens(words[s[k]], words[s[k] + 8], words[e[k] - 8], ln[k])
-        if got is None:
+    short = length <= MAX_TOKEN
+    k = slice(None) if short.all() else np.flatnonzero(short)  # longer ones: float() below
+    got = _tokens(words[starts[k]], words[starts[k] + 8], words[stops[k] - 8], length[k])
+    if got is None:
+        return None
+    value = got if isinstance(k, slice) else np.full(n, np.nan)
+    value[k] = got
+    for i in np.flatnonzero(np.isnan(value)):
+        tok = pad[starts[i]:stops[i]]
+        if not _NUMBER_RE.match(tok):
             return None
-        value = got if isinstance(k, slice) else np.full(c1 - c0, np.nan)
-        value[k] = got
-        for i in np.flatnonzero(np.isnan(value)):
-            tok = pad[s[i]:e[i]]
-            if not _NUMBER_RE.match(tok):
-                return None
-            value[i] = float(tok)
-        out[c0:c1] = value
-    return out.reshape(n_frames, n_channels)
+        value[i] = float(tok)
+    return value.reshape(-1, n_channels)

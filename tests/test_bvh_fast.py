@@ -87,6 +87,21 @@ def test_one_frame_per_line():
     assert bvh_numbers.parse_block(b"\n\n1 2 3\n\n4 5 6", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]
 
 
+def test_a_long_block_reads_across_its_slices():
+    # About 1 MB: several slices of whole lines, lines with and without trailing spaces,
+    # the last one without a line break.
+    rng = np.random.default_rng(7)
+    values = rng.normal(0, 50, (3000, 40)) * 10.0 ** rng.integers(-7, 3, (3000, 40))
+    fmts = ["{:.6g}", "{:.4f}", "{:.0f}", "{!r}"]
+    lines = [" ".join(fmts[(i + j) % 4].format(v) for j, v in enumerate(row)) + (" " if i % 3 else "")
+             for i, row in enumerate(values)]
+    data = "\n".join(lines).encode()
+    assert len(data) > 4 * bvh_numbers._SLICE
+    got = bvh_numbers.parse_block(data, 3000, 40)
+    assert np.array_equal(bits(got.ravel()), bits([float(t) for t in data.split()]))
+    assert bvh_numbers.parse_block(data, 2999, 40) is None and bvh_numbers.parse_block(data, 3000, 41) is None
+
+
 digits = st.text("0123456789", min_size=0, max_size=20)
 token = st.builds(
     lambda sign, int_part, dot, frac, exp: sign + int_part + dot + frac + exp,
