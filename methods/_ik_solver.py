@@ -98,10 +98,7 @@ def _inv3(a):
         for c, (p, q) in enumerate(((1, 2), (2, 0), (0, 1))):
             np.multiply(a[p, i], a[q, j], out=out[r, c])
             out[r, c] -= np.multiply(a[q, i], a[p, j], out=tmp)
-    det = a[0, 0] * out[0, 0]
-    det += a[1, 0] * out[0, 1]
-    det += a[2, 0] * out[0, 2]
-    out /= det
+    out /= np.einsum("i...,i...->...", a[:, 0], out[0])  # the determinant
     return out
 
 
@@ -426,12 +423,12 @@ def _cost(pos, targets, weights, plog, alpha):
     return c
 
 
-def _prior_log(local, prior, topo):
-    """log(P_j^T R_j) of every solvable joint, (3, S, T), or None without a prior."""
-    if prior is None:
+def _prior_log(local_s, prior_s):
+    """log(P_j^T R_j) of the solvable joints' rotations ``local_s`` (3, 3, S, T) against
+    ``prior_s``, (3, S, T), or None without a prior."""
+    if prior_s is None:
         return None
-    s = topo.solvable
-    rel = _mtm(prior[:, :, s], local[:, :, s])  # (3, 3, S, T)
+    rel = _mtm(prior_s, local_s)  # (3, 3, S, T)
     return log_so3(np.moveaxis(rel, (0, 1), (-2, -1))).transpose(2, 0, 1)
 
 
@@ -478,7 +475,8 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
     weights = weights.copy()
     weights[topo.root] = 0.0
     glob, pos = _fk_soa(local, topo, leaves=False)
-    plog = _prior_log(local, prior, topo)
+    prior_s = None if prior is None else prior[:, :, s]
+    plog = _prior_log(local[:, :, s], prior_s)
     cost = _cost(pos, targets, weights, plog, alpha)
     n = local.shape[-1]
     unit = weights.mean(axis=0) + 1e-12  # (T,) damping unit
@@ -486,23 +484,26 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
     for _ in range(iterations):
         if active.size == 0:
             break
-        if active.size == n:
+        if active.size == n:  # every frame: no gathers
             loc, gl, ps, tg, wt = local, glob, pos, targets, weights
         else:
             loc, gl, ps = local[..., active], glob[..., active], pos[..., active]
             tg, wt = targets[..., active], weights[..., active]
+        full = active.size == n
         diag = mu[active] * unit[active]
+        gls = gl[:, :, s]
         extra = None
         if plog is not None:
             # The prior residual log(P^T R) moves by G^T w to first order.
             diag = diag + alpha
-            extra = -alpha * _mv(gl[:, :, s], plog[..., active])
+            extra = -alpha * _mv(gls, plog if full else plog[..., active])
         step = solve_step(ps, wt, ps - tg, diag, extra, topo)  # (3, S, t) world-frame rotation vectors
         trial = np.empty_like(loc)
         trial[:, :, topo.leaves] = loc[:, :, topo.leaves]
-        trial[:, :, s] = _mm(loc[:, :, s], _exp_soa(_mtv(gl[:, :, s], step)))  # R <- R exp(G^T w)
+        rot = _mm(loc[:, :, s], _exp_soa(_mtv(gls, step)))  # R <- R exp(G^T w)
+        trial[:, :, s] = rot
         tglob, tpos = _fk_soa(trial, topo, leaves=False)
-        tplog = _prior_log(trial, prior[..., active] if prior is not None else None, topo)
+        tplog = _prior_log(rot, prior_s if prior_s is None or full else prior_s[..., active])
         tcost = _cost(tpos, tg, wt, tplog, alpha)
         old = cost[active]
         better = tcost < old
@@ -511,7 +512,7 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
             local, glob, pos = trial, tglob, tpos
             if plog is not None:
                 plog = tplog
-        elif active.size == n:  # no gathers: copy the improved frames over
+        elif full:  # no gathers: copy the improved frames over
             for dst, src in ((local, trial), (glob, tglob), (pos, tpos)) + (((plog, tplog),) if plog is not None else ()):
                 np.copyto(dst, src, where=better)
         else:
