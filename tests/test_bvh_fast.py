@@ -93,7 +93,7 @@ def test_a_long_block_reads_across_its_slices():
     rng = np.random.default_rng(7)
     values = rng.normal(0, 50, (3000, 40)) * 10.0 ** rng.integers(-7, 3, (3000, 40))
     fmts = ["{:.6g}", "{:.4f}", "{:.0f}", "{!r}"]
-    lines = [" ".join(fmts[(i + j) % 4].format(v) for j, v in enumerate(row)) + (" " if i % 3 else "")
+    lines = [" ".join(fmts[(i + j) % 4].format(v) for j, v in enumerate(row.tolist())) + (" " if i % 3 else "")
              for i, row in enumerate(values)]
     data = "\n".join(lines).encode()
     assert len(data) > 4 * bvh_numbers._SLICE
