@@ -249,9 +249,9 @@ class BVH:
         return out
 
     def world_blocks(self, translations: Optional[np.ndarray] = None):
-        """Yield ``(start, stop, R, p)``: world rotations R (3, 3, J, n) and positions p (3, J, n)
-        of a block of n = stop - start frames, laid out frames-last, straight from the channels
-        (the fast path behind :meth:`positions` and :meth:`fk`; see
+        """Yield ``(start, stop, W)``: world transforms W (3, 4, J, n) ``[R | p]`` of a block of
+        n = stop - start frames, laid out frames-last, straight from the channels (the fast
+        path behind :meth:`positions` and :meth:`fk`; see
         :func:`~mocapbench.datasets.kinematics.fk_columns`). ``translations`` (T, J, 3), if
         given, replaces :meth:`local_translations`."""
         sk = self.skeleton
@@ -263,24 +263,22 @@ class BVH:
         mT = np.ascontiguousarray(self.motion.T)  # (C, T): each channel's frames contiguous
         no_rot = np.flatnonzero(np.array([not o for o in sk.rotation_orders]))
         for s0, s1 in frame_blocks(T):
-            n = s1 - s0
-            local_p = np.empty((3, J, n))
+            local = np.empty((3, 4, J, s1 - s0))
             if translations is None:
-                local_p[:] = sk.offsets.T[:, :, None]
+                local[:, 3] = sk.offsets.T[:, :, None]
                 if sk._pos_col.size:
-                    local_p[sk._pos_axis, sk._pos_joint] = mT[sk._pos_col, s0:s1]
+                    local[sk._pos_axis, 3, sk._pos_joint] = mT[sk._pos_col, s0:s1]
             else:
-                local_p[:] = translations[s0:s1].transpose(2, 1, 0)
-            local_r = np.empty((3, 3, J, n))
+                local[:, 3] = translations[s0:s1].transpose(2, 1, 0)
             for order, js, cols in sk._rot_groups:
                 m = euler_entries(np.deg2rad(mT[cols.T, s0:s1]), order)
                 where = slice(None) if js.size == J else js
                 for r in range(3):
                     for q in range(3):
-                        local_r[r, q, where] = m[r][q]
+                        local[r, q, where] = m[r][q]
             if no_rot.size:
-                local_r[:, :, no_rot] = np.eye(3)[:, :, None, None]
-            yield (s0, s1) + fk_columns(sk.parents, local_r, local_p)
+                local[:, :3, no_rot] = np.eye(3)[:, :, None, None]
+            yield s0, s1, fk_columns(sk.parents, local)
 
     def fk(self, end_sites: bool = False, translations: Optional[np.ndarray] = None
            ) -> Tuple[np.ndarray, np.ndarray]:
@@ -288,11 +286,11 @@ class BVH:
         J, E = self.skeleton.n_joints, len(self.skeleton.end_sites) if end_sites else 0
         pos = np.empty((self.n_frames, J + E, 3))
         rot = np.empty((self.n_frames, J, 3, 3))
-        for s0, s1, R, p in self.world_blocks(translations):
-            pos[s0:s1, :J] = p.transpose(2, 1, 0)
-            rot[s0:s1] = R.transpose(3, 2, 0, 1)
+        for s0, s1, W in self.world_blocks(translations):
+            pos[s0:s1, :J] = W[:, 3].transpose(2, 1, 0)
+            rot[s0:s1] = W[:, :3].transpose(3, 2, 0, 1)
             if E:
-                pos[s0:s1, J:] = self._end_sites_of_block(R, p)
+                pos[s0:s1, J:] = self._end_sites_of_block(W)
         return pos, rot
 
     def positions(self, end_sites: bool = False, translations: Optional[np.ndarray] = None) -> np.ndarray:
@@ -301,26 +299,27 @@ class BVH:
         ``translations`` (T, J, 3), if given, replaces :meth:`local_translations`."""
         J, E = self.skeleton.n_joints, len(self.skeleton.end_sites) if end_sites else 0
         pos = np.empty((self.n_frames, J + E, 3))
-        for s0, s1, R, p in self.world_blocks(translations):
-            pos[s0:s1, :J] = p.transpose(2, 1, 0)
+        for s0, s1, W in self.world_blocks(translations):
+            pos[s0:s1, :J] = W[:, 3].transpose(2, 1, 0)
             if E:
-                pos[s0:s1, J:] = self._end_sites_of_block(R, p)
+                pos[s0:s1, J:] = self._end_sites_of_block(W)
         return pos
 
     def position_names(self, end_sites: bool = False) -> List[str]:
         """Names of the rows :meth:`positions` returns."""
         return list(self.skeleton.names) + (self.skeleton.end_site_names if end_sites else [])
 
-    def _end_sites_of_block(self, R: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """(n, E, 3) End Site positions from a block's world rotations (3, 3, J, n) and
-        positions (3, J, n), in the same order of operations as a joint's."""
+    def _end_sites_of_block(self, W: np.ndarray) -> np.ndarray:
+        """(n, E, 3) End Site positions from a block's world transforms (3, 4, J, n), in the
+        same order of operations as a joint's."""
         par = np.array([q for q, _ in self.skeleton.end_sites])
         off = np.stack([o for _, o in self.skeleton.end_sites])  # (E, 3)
-        Rp = R[:, :, par]  # (3, 3, E, n)
-        acc = Rp[:, 0] * off[:, 0, None]
-        acc += Rp[:, 1] * off[:, 1, None]
-        acc += Rp[:, 2] * off[:, 2, None]
-        return (p[:, par] + acc).transpose(2, 1, 0)
+        Wp = W[:, :, par]  # (3, 4, E, n)
+        acc = Wp[:, 0] * off[:, 0, None]
+        acc += Wp[:, 1] * off[:, 1, None]
+        acc += Wp[:, 2] * off[:, 2, None]
+        acc += Wp[:, 3]
+        return acc.transpose(2, 1, 0)
 
 
 def nice_fps(frame_time: float) -> float:

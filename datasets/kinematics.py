@@ -15,6 +15,7 @@ kinematics loops over joints only, never over frames.
 
 from __future__ import annotations
 
+import functools
 from typing import Tuple, Union
 
 import numpy as np
@@ -181,35 +182,51 @@ def frame_blocks(n_frames: int, block: int = FK_BLOCK):
     return [(s0, min(n_frames, s0 + block)) for s0 in range(0, n_frames, block)]
 
 
-def fk_columns(parents, rotations: np.ndarray, translations: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """World rotations (3, 3, J, T) and positions (3, J, T) from local ones laid out frames-last:
-    ``rotations[a, b, j]`` is entry (a, b) of joint j's local rotation over the frames,
-    ``translations[a, j]`` its local translation.
+def fk_columns(parents, local: np.ndarray) -> np.ndarray:
+    """World transforms (3, 4, J, T) ``[R | p]`` from local ones ``[R | t]`` laid out frames-last:
+    ``local[a, b, j]`` is entry (a, b) of joint j's local transform over the frames.
 
     One loop over joints; each step is a few whole-array multiplications and additions over
     the frames. The arithmetic is fixed: entry (a, c) of ``parent_R @ local_R`` is
     ``(p[a,0] l[0,c] + p[a,1] l[1,c]) + p[a,2] l[2,c]`` and a position is
-    ``parent_pos + ((p[a,0] t[0] + p[a,1] t[1]) + p[a,2] t[2])``, so the result is the same
-    on every machine (no BLAS kernel is involved) and equals the plain loop of
+    ``((p[a,0] t[0] + p[a,1] t[1]) + p[a,2] t[2]) + parent_pos``, so the result is the same on
+    every machine (no BLAS kernel is involved) and equals the plain loop of
     :func:`mocapbench.testing.kinematics.forward_kinematics_reference` bit for bit.
     """
-    world_r = np.empty_like(rotations)
-    world_p = np.empty_like(translations)
-    for j, p in enumerate(np.asarray(parents).tolist()):
-        if p < 0:
-            world_r[:, :, j] = rotations[:, :, j]
-            world_p[:, j] = translations[:, j]
+    world = np.empty_like(local)
+    for js, ps in _levels(tuple(np.asarray(parents).tolist())):
+        if ps is None:  # roots
+            world[:, :, js] = local[:, :, js]
             continue
-        A, B, t = world_r[:, :, p], rotations[:, :, j], translations[:, j]
-        out = world_r[:, :, j]
-        np.multiply(A[:, 0, None], B[0], out=out)
-        out += A[:, 1, None] * B[1]
-        out += A[:, 2, None] * B[2]
-        acc = A[:, 0] * t[0]
-        acc += A[:, 1] * t[1]
-        acc += A[:, 2] * t[2]
-        np.add(world_p[:, p], acc, out=world_p[:, j])
-    return world_r, world_p
+        A, L = world[:, :, ps], local[:, :, js]
+        out = world[:, :, js] if isinstance(js, slice) else np.empty(L.shape)
+        np.multiply(A[:, 0, None], L[0], out=out)
+        out += A[:, 1, None] * L[1]
+        out += A[:, 2, None] * L[2]
+        out[:, 3] += A[:, 3]
+        if not isinstance(js, slice):
+            world[:, :, js] = out
+    return world
+
+
+@functools.lru_cache(maxsize=64)
+def _levels(parents: Tuple[int, ...]):
+    """The joints by depth: [(joints, their parents)], roots first (parents None). Consecutive
+    joints are a slice (written in place), one parent for all a slice of one (broadcast)."""
+    depth = []
+    for p in parents:
+        depth.append(0 if p < 0 else depth[p] + 1)
+    depth = np.array(depth, dtype=np.int64)
+    out = []
+    for d in range(int(depth.max(initial=-1)) + 1):
+        js = np.flatnonzero(depth == d)
+        ps = None if d == 0 else np.array([parents[j] for j in js])
+        if js.size and js[-1] - js[0] == js.size - 1:
+            js = slice(int(js[0]), int(js[-1]) + 1)
+        if ps is not None and ps.size and np.all(ps == ps[0]):
+            ps = slice(int(ps[0]), int(ps[0]) + 1)
+        out.append((js, ps))
+    return out
 
 
 def forward_kinematics(parents, local_rotations, local_translations, return_rotations: bool = False
@@ -231,9 +248,11 @@ def forward_kinematics(parents, local_rotations, local_translations, return_rota
     pos = np.empty((T, J, 3))
     rot = np.empty((T, J, 3, 3)) if return_rotations else None
     for s0, s1 in frame_blocks(T):
-        world_r, world_p = fk_columns(parents, np.ascontiguousarray(R[s0:s1].transpose(2, 3, 1, 0)),
-                                      np.ascontiguousarray(t[s0:s1].transpose(2, 1, 0)))
-        pos[s0:s1] = world_p.transpose(2, 1, 0)
+        local = np.empty((3, 4, J, s1 - s0))
+        local[:, :3] = R[s0:s1].transpose(2, 3, 1, 0)
+        local[:, 3] = t[s0:s1].transpose(2, 1, 0)
+        world = fk_columns(parents, local)
+        pos[s0:s1] = world[:, 3].transpose(2, 1, 0)
         if rot is not None:
-            rot[s0:s1] = world_r.transpose(3, 2, 0, 1)
+            rot[s0:s1] = world[:, :3].transpose(3, 2, 0, 1)
     return (pos, rot) if return_rotations else pos
