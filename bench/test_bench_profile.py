@@ -16,9 +16,20 @@ machine::
 
 ``-k 5000`` runs only the short clip; ``test_detector`` times the shared outlier detector
 alone. The goal of the speed work is >= 20,000 frames/s for every method on the long clip.
+
+``test_denoise_capture`` times the whole ``mocapbench denoise`` command (a fresh process:
+imports, reading, the method, the rotations solved by IK, writing) on a 10-minute 120 fps
+CMU-style capture under the paper noise, zeroed joints at the origin (``--missing-zero``);
+its goal is <= 10 s wall with ``kalman+ik``.
 """
 
 from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -27,11 +38,15 @@ from mocapbench.datasets.registry import load_dataset
 from mocapbench.methods import METHODS, create_method, list_methods
 from mocapbench.methods._robust import detect_outliers
 from mocapbench.noise import corrupt
+from mocapbench.datasets import bvh as bvhfile
 from mocapbench.profiling import profile_call
+from mocapbench.testing.bvh_samples import cmu_style_bvh
+from mocapbench.testing.noisy_bvh import make_noisy
 
 FPS = 120.0
 LENGTHS = (5_000, 72_000)
 GOAL = 20_000
+CAPTURE_FRAMES, CAPTURE_GOAL_S = 72_000, 10.0
 CHAINS = ("kalman+ik", "butterworth+ik")
 ROWS: dict = {}
 
@@ -105,3 +120,43 @@ def test_detector(benchmark, causal, n_frames, samples):
     benchmark.extra_info.update(frames=n_frames, frames_per_s=round(fps))
     label = f"detector ({'causal' if causal else 'offline'})"
     ROWS[(label, n_frames)] = (fps, {"detector": 1.0, "fill": 0.0, "ik": 0.0, "core": 0.0}, 1.0)
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """A 10-minute 120 fps capture under the paper noise, zeroed joints at the origin."""
+    folder = tmp_path_factory.mktemp("capture")
+    clean = folder / "clean.bvh"
+    clean.write_text(cmu_style_bvh(n_frames=CAPTURE_FRAMES, fps=FPS, seed=0))
+    noisy = make_noisy(clean, "paper", seed=0)
+    path = bvhfile.save(noisy.bvh, folder / "noisy.bvh")
+    return path, int(noisy.zeroed.sum())
+
+
+@pytest.mark.parametrize("method", ["kalman+ik"])
+def test_denoise_capture(benchmark, method, capture, tmp_path):
+    """``mocapbench denoise`` end to end, in a fresh process: wall time, and the process's
+    CPU time (user + system), which a machine shared with other jobs inflates less; one round."""
+    path, zeroed = capture
+    out = tmp_path / "out.bvh"
+    cmd = [sys.executable, "-m", "mocapbench.cli", "denoise", str(path), "-m", method, "--missing-zero",
+           "-o", str(out), "--force", "-q"]
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+
+    def cpu():
+        use = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return use.ru_utime + use.ru_stime
+
+    def run():
+        start, start_cpu = time.perf_counter(), cpu()
+        subprocess.run(cmd, check=True, env=env, capture_output=True)
+        return time.perf_counter() - start, cpu() - start_cpu
+
+    wall, cpu_s = benchmark.pedantic(run, rounds=1, iterations=1)
+    written = bvhfile.load(out)
+    assert written.n_frames == CAPTURE_FRAMES and zeroed > 0
+    benchmark.extra_info.update(frames=CAPTURE_FRAMES, wall_s=round(wall, 2), cpu_s=round(cpu_s, 2),
+                                frames_per_s=round(CAPTURE_FRAMES / wall))
+    flag = "" if wall <= CAPTURE_GOAL_S else "  > goal"
+    print(f"\nmocapbench denoise -m {method}, {CAPTURE_FRAMES} frames at {FPS:g} fps: {wall:.1f} s wall, "
+          f"{cpu_s:.1f} s CPU (goal {CAPTURE_GOAL_S:g} s wall){flag}")
