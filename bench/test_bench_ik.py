@@ -15,8 +15,9 @@ import pytest
 
 from mocapbench.datasets.synthetic import SyntheticDataset
 from mocapbench.methods import _ik_solver as solver
-from mocapbench.methods.ik import IK
+from mocapbench.methods.ik import IK, solve_ik
 from mocapbench.noise import corrupt
+from mocapbench.retarget import WRITER_IK
 
 T, FPS = 5_000, 30.0
 
@@ -53,4 +54,20 @@ def test_one_gauss_newton_step(benchmark, sample):
     start = solver.analytic_init(y + np.random.default_rng(0).normal(0, 0.01, y.shape), np.ones(y.shape[:2]), topo)
     w = np.ones(y.shape[:2])
     benchmark.pedantic(solver.fit_frames, args=(start, y, w, topo), kwargs={"iterations": 1}, rounds=3, iterations=1)
+    _report(benchmark)
+
+
+def test_writer_solve(benchmark, sample):
+    """The solve that writes a denoised file's rotations (``mocapbench denoise``): least
+    squares on every joint with a weak prior towards given rotations (here the ik method's
+    own), :data:`mocapbench.retarget.WRITER_IK`, from positions 1 mm off its result."""
+    s, skeleton = sample
+    fit = IK().denoise_full(s.noisy, s.mask, skeleton, FPS)
+    rel = fit["positions"].copy()
+    rel[:, skeleton.root] = 0.0
+    rel += np.random.default_rng(0).normal(0.0, 0.001, rel.shape)
+    seen = np.ones(rel.shape[:2], dtype=bool)
+    options = dict(init_rotations=fit["rotations"], fps=FPS, **WRITER_IK)
+    rot, pos = benchmark.pedantic(solve_ik, args=(rel, seen, skeleton), kwargs=options, rounds=3, iterations=1)
+    assert rot.shape == fit["rotations"].shape and np.all(np.isfinite(pos))
     _report(benchmark)
