@@ -19,7 +19,8 @@ Latency per frame = arrival at the third inlet minus the time the frame was due 
 (its timestamp); p50, p99 and max over the run after a one-second warm-up, and the dropped
 frames: sent but never received, plus those the stream counted. The child also reports its
 compute time per frame (sample received -> cleaned frame ready). ``--compute FRAMES`` times
-that stream loop alone, in this process, with no LSL: wall and CPU time per frame.
+that stream loop alone, with no LSL (each method in a process of its own): wall and CPU
+time per frame.
 
 Methods with an ``initialise`` (the GRUs, ``smoothnet-causal-*``) run untrained weights of
 the named size: latency is compute, which trained weights do not change, and no checkpoint
@@ -129,6 +130,17 @@ def compute(method: str, fps: float, n_frames: int, path: str) -> dict:
     return {"method": method, "fps": fps, "frames": n_frames, "wall_ms": ms(wall), "cpu_ms": ms(cpu)}
 
 
+def _compute_alone(method: str, fps: float, n_frames: int, path: str, tmp: Path) -> dict:
+    """:func:`compute` in a child process of its own: a method timed after another in one
+    process inherits its state (torch's worker threads, which a SmoothNet's pass woke, then
+    slowed a GRU's steps several times over here)."""
+    out = tmp / f"compute-{method}-{int(fps)}.json"
+    subprocess.run([sys.executable, __file__, "--compute-one", method, "--capture", path, "--fps", str(fps),
+                    "--compute", str(n_frames), "--json", str(out)], check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return json.loads(out.read_text())
+
+
 def _child(*argv: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, __file__, *argv], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             text=True)
@@ -207,7 +219,7 @@ def main() -> int:
     p.add_argument("--concurrent", action="store_true",
                    help="run every method at once from one replay source (one stream child and one receiver each)")
     p.add_argument("--compute", type=int, default=0, metavar="FRAMES",
-                   help="instead: time FRAMES frames of each method's stream loop in this process, no LSL")
+                   help="instead: time FRAMES frames of each method's stream loop, no LSL (a process each)")
     p.add_argument("--json", default=None, help="also write the results here")
     p.add_argument("--serve", default=None, help=argparse.SUPPRESS)
     p.add_argument("--receive", action="store_true", help=argparse.SUPPRESS)
@@ -217,9 +229,15 @@ def main() -> int:
     p.add_argument("--deadline", type=float, default=60.0, help=argparse.SUPPRESS)
     p.add_argument("--quiet", type=float, default=5.0, help=argparse.SUPPRESS)
     p.add_argument("--record", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--compute-one", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--capture", default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.serve:
         return serve(args)
+    if args.compute_one:
+        row = compute(args.compute_one, args.fps[0], args.compute, args.capture)
+        Path(args.json).write_text(json.dumps(row) + "\n")
+        return 0
     if args.receive:
         return receive(args)
     if not args.compute and not args.seconds > 1:
@@ -232,7 +250,7 @@ def main() -> int:
             path.write_text(cmu_style_bvh(480, fps, 0))
             if args.compute:
                 for method in args.methods:
-                    row = compute(method, fps, args.compute, str(path))
+                    row = _compute_alone(method, fps, args.compute, str(path), Path(tmp))
                     rows.append(row)
                     w, c = row["wall_ms"], row["cpu_ms"]
                     print(f"{method:14s} {fps:5.0f} fps {args.compute} frames: compute p50 {w['p50']:.3f} "
