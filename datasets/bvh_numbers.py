@@ -35,12 +35,8 @@ _MOVEMASK = _U(0x0102040810204080)  # (flags * this) >> 56: bit i = flag of byte
 _S4, _S6, _S8, _S56 = _U(4), _U(6), _U(8), _U(56)
 
 
-def _byte_masks(n: int) -> np.ndarray:
-    """[mask of the low min(k, 8) bytes for k in 0..n]"""
-    return np.array([(1 << (8 * min(k, 8))) - 1 for k in range(n + 1)], dtype=np.uint64)
-
-
-_KEEP0 = _byte_masks(MAX_TOKEN)  # bytes i < k of the first word
+# Indexed by a length k (0-16): the masks of bytes i < k of a token's first and second words.
+_KEEP0 = np.array([(1 << (8 * min(k, 8))) - 1 for k in range(MAX_TOKEN + 1)], dtype=np.uint64)
 _KEEP1 = np.array([(1 << (8 * min(max(k - 8, 0), 8))) - 1 for k in range(MAX_TOKEN + 1)], dtype=np.uint64)
 _BITS = np.array([(1 << k) - 1 for k in range(MAX_TOKEN + 1)], dtype=np.uint64)  # k low bits
 _POPCOUNT = np.array([bin(i).count("1") for i in range(1 << MAX_TOKEN)], dtype=np.int64)
