@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import threading
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -438,21 +439,24 @@ class _Block:
 #: skeletons (the shared data has 5 among 174 files), so each is parsed once.
 _HIERARCHIES: "OrderedDict[str, BVHSkeleton]" = OrderedDict()
 _HIERARCHIES_KEPT = 32
+_HIERARCHIES_LOCK = threading.Lock()
 
 
 def _hierarchy(header: str, path: str) -> BVHSkeleton:
     """The skeleton of a HIERARCHY text: a copy of the one parsed before from the same text,
     else :func:`_parse_hierarchy` (a text that warns or fails is never kept, so its
     warning or error comes every time, naming its own file)."""
-    hit = _HIERARCHIES.get(header)
-    if hit is not None:
-        _HIERARCHIES.move_to_end(header)
-        return hit.copy()
+    with _HIERARCHIES_LOCK:  # loads may run in threads
+        hit = _HIERARCHIES.get(header)
+        if hit is not None:
+            _HIERARCHIES.move_to_end(header)
+            return hit.copy()
     skeleton, warned = _parse_hierarchy(header, path)
     if not warned:
-        _HIERARCHIES[header] = skeleton.copy()
-        if len(_HIERARCHIES) > _HIERARCHIES_KEPT:
-            _HIERARCHIES.popitem(last=False)
+        with _HIERARCHIES_LOCK:
+            _HIERARCHIES[header] = skeleton.copy()
+            while len(_HIERARCHIES) > _HIERARCHIES_KEPT:
+                _HIERARCHIES.popitem(last=False)
     return skeleton
 
 
