@@ -91,8 +91,11 @@ def test_a_summary_keeps_the_identity_and_mean_metrics_in_the_baseline_order(fix
     summary = load_results(fixture_path).summary()
     text = dumps(summary).splitlines()
     assert text[0] == '{"created":"2026-01-01 00:00:00 UTC","versions":{"numpy":"2.0"},"schema":%d}' % SCHEMA
-    for line in text[1:]:
-        assert list(json.loads(line)) == list(SUMMARY_FIELDS)
+    plain, cross, learned = (json.loads(line) for line in text[1:])
+    assert list(plain) == list(learned) == list(SUMMARY_FIELDS)
+    # a cross-noise record keeps its fit noise, which its identity names (just before the metrics)
+    assert list(cross) == list(SUMMARY_FIELDS[:-1]) + ["fit_noise", "metrics"] and cross["fit_noise"] == "paper"
+    assert [r.identity for r in summary.records] == [r.identity for r in load_results(fixture_path).records]
     assert [r.metrics for r in summary.records] == [r.metrics for r in load_results(fixture_path).records]
     assert gate.baseline_of(load_results(fixture_path)) == summary
     assert load_results(_write(fixture_path.parent / "s.jsonl", "\n".join(text) + "\n")) == summary
@@ -218,3 +221,18 @@ def test_tables_refuse_records_without_per_clip_detail():
     summary = load_results(COMMITTED[0])
     with pytest.raises(MocapbenchError, match="no per-clip detail"):
         tables.summarize(summary.records)
+
+
+def test_the_gate_tells_apart_cross_noise_cells_that_differ_only_in_fit_noise(tmp_path):
+    lines = FIXTURE.splitlines()
+    cross = json.loads(lines[2])
+    other = {**cross, "fit_noise": "swap@3", "metrics": {"mse": 9.0, "lag": -1}}
+    path = _write(tmp_path / "two.jsonl", "\n".join(lines[:3] + [json.dumps(other)]) + "\n")
+    base = gate.baseline_of(load_results(path))
+    labels = sorted(r.identity[3] for r in base.records if r.protocol == "cross")
+    assert labels == ["kalman <- paper", "kalman <- swap@3"]
+    baseline = write_results(tmp_path / "base.jsonl", base)
+    assert not gate.compare(load_results(path), load_results(baseline))[1]  # (rows, failed)
+    worse = _write(tmp_path / "worse.jsonl", "\n".join(lines[:3] + [json.dumps({**other, "metrics": {"mse": 9.5, "lag": -1}})]) + "\n")
+    rows, failed = gate.compare(load_results(worse), load_results(baseline))
+    assert failed and [r[3] for r in rows if r[-1] == "worse"] == ["kalman <- swap@3"]

@@ -93,14 +93,23 @@ class Record:
         return self.clips is not None
 
     def summary(self) -> "Record":
-        """The record as a baseline keeps it: identity, condition, causality and mean metrics."""
-        return replace(self, **{name: None for name in DETAIL_FIELDS}, training=None)
+        """The record as a baseline keeps it: identity, condition, causality and mean metrics
+        (a cross-noise record keeps its fit noise: its identity names it)."""
+        cleared = {name: None for name in DETAIL_FIELDS}
+        if self.protocol == "cross":
+            cleared["fit_noise"] = self.fit_noise
+        return replace(self, **cleared, training=None)
 
     def to_dict(self) -> Dict[str, Any]:
         """The record's JSON object, in field order; a summary record leaves out the detail
         fields, and ``training`` is left out where there is none. The values are the record's
         own (not copies)."""
-        names = _RUN_ORDER if self.detailed else SUMMARY_FIELDS
+        if self.detailed:
+            names = _RUN_ORDER
+        elif self.fit_noise is not None:
+            names = SUMMARY_FIELDS[:-1] + ("fit_noise",) + SUMMARY_FIELDS[-1:]
+        else:
+            names = SUMMARY_FIELDS
         out = {name: getattr(self, name) for name in names}
         if self.training is not None:
             out["training"] = self.training
@@ -125,7 +134,7 @@ class Record:
         for name in DETAIL_FIELDS:
             if detailed and name not in d:
                 raise MocapbenchError(f"{where}: a record with per-clip detail ('clips') needs {name!r}")
-            if not detailed and name in d:
+            if not detailed and name in d and name not in _SUMMARY_MAY_KEEP:
                 raise MocapbenchError(f"{where}: {name!r} comes with per-clip detail, but the record has no 'clips'")
         for name, value in d.items():
             check = _CHECKS[name]
@@ -145,6 +154,8 @@ SUMMARY_FIELDS = ("protocol", "method", "label", "params", "dataset", "train_dat
                   "metrics")
 #: the fields only a run's record has (with its per-clip detail)
 DETAIL_FIELDS = ("scenario", "severity", "fit_noise", "fps", "frames", "fit_seconds", "fit_key", "tuned", "clips")
+#: detail a summary record keeps where its identity needs it (a cross-noise record's fit noise)
+_SUMMARY_MAY_KEEP = ("fit_noise",)
 _FIELD_NAMES = tuple(f.name for f in fields(Record))
 _RUN_ORDER = tuple(n for n in _FIELD_NAMES if n != "training")
 _CHECKS: Dict[str, _Check] = {
