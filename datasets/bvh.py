@@ -401,7 +401,7 @@ def loads(text: str, path: str = "<string>") -> BVH:
     motion_line = text.count("\n", 0, m.start()) + 1
     n_frames, frame_time, block, block_line = _parse_motion_header(text, m.end(), motion_line, path)
     motion = _parse_motion_block(block, block_line, skeleton.n_channels, n_frames, path)
-    if motion.size and np.abs(motion).max() > HUGE_VALUE:
+    if motion.size and _peak(motion) > HUGE_VALUE:
         _huge_motion(motion, block, block_line, skeleton, path)
     return BVH(skeleton, motion, frame_time, path=path)
 
@@ -675,7 +675,7 @@ def _parse_motion_block(block: str, first_line: int, n_channels: int, n_frames: 
         data = None  # not plain numbers: the slow path below names the line
     if data is not None:
         motion = parse_block(data, n_frames, n_channels)
-        if motion is not None and np.abs(motion).max(initial=0.0) <= MAX_VALUE:
+        if motion is not None and _peak(motion) <= MAX_VALUE:
             return motion
     try:
         # The exact slow path (numpy's loadtxt, then a line by line search for the defect),
@@ -689,6 +689,14 @@ def _parse_motion_block(block: str, first_line: int, n_channels: int, n_frames: 
         _diagnose_motion(block, first_line, n_channels, n_frames, path)
         raise BVHError("malformed MOTION block", path=path, line=first_line)  # pragma: no cover
     return motion
+
+
+def _peak(motion: np.ndarray) -> float:
+    """The largest magnitude in ``motion`` (NaN if it holds one), without an array of |values|."""
+    if not motion.size:
+        return 0.0
+    hi, lo = float(motion.max()), float(motion.min())
+    return math.nan if math.isnan(hi) else max(hi, -lo, 0.0)
 
 
 def _diagnose_motion(block: str, first_line: int, n_channels: int, n_frames: int, path: str) -> None:
