@@ -57,7 +57,7 @@ def detector_flags(x: np.ndarray, mask: np.ndarray, skeleton, fps: float, causal
 class HybridNet(nn.Module):
     def __init__(self, n_joints: int, hidden: int, layers: int, *, bidirectional: bool = False):
         super().__init__()
-        self.n_joints, self.bidirectional = n_joints, bidirectional
+        self.n_joints, self.hidden, self.layers, self.bidirectional = n_joints, hidden, layers, bidirectional
         self.causal = not bidirectional
         dim = 3 * n_joints
         # Normalisation travels with the weights (state_dict), so a checkpoint is self-contained.

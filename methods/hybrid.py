@@ -144,7 +144,7 @@ class HybridMethod(GRUMethod):
         try:
             return super().train_model(train, validation, **kwargs)
         finally:
-            self._detect_on = None
+            del self._detect_on  # not fitted state: the fitted network keeps its own
 
     # -- inference --------------------------------------------------------------
     def trusted(self, noisy, mask, skeleton, fps) -> np.ndarray:
