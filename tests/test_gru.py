@@ -441,7 +441,8 @@ def test_committed_leaderboard_gives_every_learned_row_the_same_budget():
 
     cfg = Config.from_toml(ROOT / "bench" / "leaderboard.toml")
     learned = {n: p["checkpoint"] for n, p in cfg.params.items() if "checkpoint" in p}
-    assert {"gru-1x512", "gru-gated-long-1x256", "smoothnet-causal-32", "smoothnet-32"} <= set(learned)
+    assert {"gru-1x512", "gru-gated-long-1x256", "smoothnet-causal-32", "smoothnet-32", "hybrid-causal",
+            "hybrid"} <= set(learned)
     for name, path in learned.items():
         info = from_checkpoint(ROOT / path, device="cpu").training_info()
         assert info["noise"] == cfg.training_noise == "train-mix", name
