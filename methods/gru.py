@@ -141,27 +141,36 @@ class GRUMethod(Method):
 
     # -- configuration identity ------------------------------------------------
     def _validate(self) -> None:
-        positive = {"layers": self.layers, "hidden": self.hidden, "batch": self.batch,
-                    "lr_step": self.lr_step, "val_every": self.val_every,
+        bad = self._bad_training_values({"layers": self.layers, "hidden": self.hidden}, window_min=2)
+        if isinstance(self.h0_std, bool) or not isinstance(self.h0_std, (int, float)) or not self.h0_std >= 0:
+            bad.append("h0_std")
+        if self.stateful and self.bidirectional:
+            raise InputError(f"{type(self).__name__}: stateful training carries a causal GRU's state "
+                             f"forward; a bidirectional GRU cannot be trained statefully")
+        self._refuse(bad)
+
+    def _bad_training_values(self, sizes: Dict[str, Any], window_min: int) -> list:
+        """The names of bad values among ``sizes`` (positive integers of the architecture) and
+        the training settings every learned family shares: batch, schedule, iterations, window,
+        learning rate, clipping, threads, velocity weight. Each family checks its own extras."""
+        positive = {**sizes, "batch": self.batch, "lr_step": self.lr_step, "val_every": self.val_every,
                     "checkpoint_every": self.checkpoint_every}
-        bad = [k for k, v in positive.items() if not isinstance(v, int) or v < 1]
-        if not isinstance(self.iterations, int) or self.iterations < 0:
+        bad = [k for k, v in positive.items() if isinstance(v, bool) or not isinstance(v, int) or v < 1]
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) or self.iterations < 0:
             bad.append("iterations")
-        if not isinstance(self.window, int) or self.window < 2:
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < window_min:
             bad.append("window")
-        if not self.lr > 0 or not 0 < self.lr_decay <= 1 or self.std_floor <= 0:
+        if not self.lr > 0 or not 0 < self.lr_decay <= 1 or not self.std_floor > 0:
             bad.append("lr/lr_decay/std_floor")
         if self.clip_grad is not None and not self.clip_grad > 0:
             bad.append("clip_grad")
         if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
             bad.append("threads")
-        for name in ("h0_std", "vel_weight"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-                bad.append(name)
-        if self.stateful and self.bidirectional:
-            raise InputError(f"{type(self).__name__}: stateful training carries a causal GRU's state "
-                             f"forward; a bidirectional GRU cannot be trained statefully")
+        if isinstance(self.vel_weight, bool) or not isinstance(self.vel_weight, (int, float)) or not self.vel_weight >= 0:
+            bad.append("vel_weight")
+        return bad
+
+    def _refuse(self, bad: list) -> None:
         if bad:
             raise InputError(f"{type(self).__name__}: bad value for {', '.join(bad)} in {self.get_params()}")
 
@@ -419,14 +428,20 @@ class GRUMethod(Method):
         if fps is not None and abs(float(fps) - self.meta_["fps"]) > 1e-3 * self.meta_["fps"]:
             raise MocapbenchError(f"{source}: trained at {self.meta_['fps']:g} fps, asked to denoise {fps:g} fps")
 
-    def denoise(self, noisy, mask, skeleton, fps):
-        torch = _torch()
+    def _denoise_inputs(self, noisy, mask, skeleton, fps):
+        """The fitted network and ``noisy``, ``mask`` as arrays, checked against the skeleton
+        and rate it was trained on: the shared start of every learned family's denoise."""
         net = self._fitted()
         self._check_skeleton(skeleton, fps)
         noisy, mask = np.asarray(noisy), np.asarray(mask, dtype=bool)
         j = skeleton.n_joints
         if noisy.ndim != 3 or noisy.shape[1:] != (j, 3) or mask.shape != noisy.shape[:2]:
             raise InputError(f"denoise needs noisy (T, {j}, 3) and mask (T, {j}), got {noisy.shape} and {mask.shape}")
+        return net, noisy, mask
+
+    def denoise(self, noisy, mask, skeleton, fps):
+        torch = _torch()
+        net, noisy, mask = self._denoise_inputs(noisy, mask, skeleton, fps)
         device = next(net.parameters()).device
         with torch.no_grad():
             x = torch.as_tensor(noisy, dtype=torch.float32, device=device)[None]

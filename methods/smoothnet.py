@@ -37,7 +37,7 @@ from typing import Any, Dict, Optional
 
 import numpy as np
 
-from mocapbench.errors import InputError, MocapbenchError
+from mocapbench.errors import MocapbenchError
 from mocapbench.noise import NOISE
 
 from .base import register_method
@@ -107,26 +107,12 @@ class SmoothNetMethod(GRUMethod):
 
     # -- configuration --------------------------------------------------------
     def _validate(self) -> None:
-        positive = {"window": self.window, "hidden": self.hidden, "res_hidden": self.res_hidden,
-                    "batch": self.batch, "lr_step": self.lr_step, "val_every": self.val_every,
-                    "checkpoint_every": self.checkpoint_every}
-        bad = [k for k, v in positive.items() if isinstance(v, bool) or not isinstance(v, int) or v < 1]
-        if not isinstance(self.blocks, int) or self.blocks < 0:
+        bad = self._bad_training_values({"hidden": self.hidden, "res_hidden": self.res_hidden}, window_min=1)
+        if isinstance(self.blocks, bool) or not isinstance(self.blocks, int) or self.blocks < 0:
             bad.append("blocks")
-        if not isinstance(self.iterations, int) or self.iterations < 0:
-            bad.append("iterations")
         if not 0 <= self.dropout < 1:
             bad.append("dropout")
-        if not self.lr > 0 or not 0 < self.lr_decay <= 1 or not self.std_floor > 0:
-            bad.append("lr/lr_decay/std_floor")
-        if self.clip_grad is not None and not self.clip_grad > 0:
-            bad.append("clip_grad")
-        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1):
-            bad.append("threads")
-        if isinstance(self.vel_weight, bool) or not isinstance(self.vel_weight, (int, float)) or not self.vel_weight >= 0:
-            bad.append("vel_weight")
-        if bad:
-            raise InputError(f"{type(self).__name__}: bad value for {', '.join(bad)} in {self.get_params()}")
+        self._refuse(bad)
 
     @staticmethod
     def describe(arch: Dict[str, Any]) -> str:
@@ -159,12 +145,7 @@ class SmoothNetMethod(GRUMethod):
 
     def denoise(self, noisy, mask, skeleton, fps):
         torch = _torch()
-        net = self._fitted()
-        self._check_skeleton(skeleton, fps)
-        noisy, mask = np.asarray(noisy), np.asarray(mask, dtype=bool)
-        j = skeleton.n_joints
-        if noisy.ndim != 3 or noisy.shape[1:] != (j, 3) or mask.shape != noisy.shape[:2]:
-            raise InputError(f"denoise needs noisy (T, {j}, 3) and mask (T, {j}), got {noisy.shape} and {mask.shape}")
+        net, noisy, mask = self._denoise_inputs(noisy, mask, skeleton, fps)
         device = net.mean.device
         with torch.no_grad():
             x = torch.as_tensor(noisy, dtype=torch.float32, device=device)[None]

@@ -659,3 +659,12 @@ def test_trains_and_serves_on_real_data(data_root, tmp_path):
     assert m.meta_["skeleton"]["fingerprint"] == clip.skeleton.fingerprint()
     with pytest.raises(MocapbenchError, match="trained on skeleton"):
         from_checkpoint(out).denoise(*toy_sample(0)[1:], toy_skeleton(), FPS)
+
+
+@pytest.mark.parametrize("name", ["gru-1x512", "smoothnet-causal-32", "hybrid-causal"])
+@pytest.mark.parametrize("param, value", [("lr", 0.0), ("threads", 0), ("iterations", -1), ("batch", True),
+                                          ("vel_weight", -1.0), ("window", 0), ("clip_grad", 0.0)])
+def test_every_learned_family_refuses_the_shared_bad_training_values(name, param, value):
+    with pytest.raises(InputError, match=r"bad value for [^(]*" + param.split("_")[0]):
+        create_method(name, **{param: value}).fit([])
+    create_method(name)  # the defaults pass
