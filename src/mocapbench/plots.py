@@ -89,29 +89,35 @@ def plot_bars(rows: Sequence[dict], path: Path, title: str = "") -> Path:
 def plot_robustness(heads: Sequence[dict], scenarios: Sequence[str], levels: Sequence[int], metric: str,
                     unit: str, path: Path, title: str = "") -> Path:
     """Error against severity (0 = clean input), one panel per scenario, one line per method
-    (solid: causal, dashed: offline); a log axis starting near the data."""
+    (solid: causal, dashed: offline); a log axis starting near the data. A value of 0 (a
+    method that returns clean input untouched) has no place on a log axis: it is drawn on the
+    panel's bottom edge as a downward triangle, so its line neither vanishes nor plunges."""
     plt = _plt()
     scenarios = list(scenarios)
     ncol = min(3, len(scenarios))
     nrow = int(np.ceil(len(scenarios) / ncol))
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.4 * nrow), squeeze=False)
     cmap = plt.get_cmap("tab20")
-    xs = [0] + list(levels)
+    xs = np.array([0] + list(levels))
+    any_zero = False
     for ax, sc in zip(axes.flat, scenarios):
-        lowest = np.inf
-        for i, h in enumerate(heads):
-            conds = ["clean"] + [f"{sc}@{lv}" for lv in levels]
-            ys = np.array([h["errors"].get(c, np.nan) for c in conds], dtype=float)
-            if np.all(np.isnan(ys)):
-                continue
-            ax.plot(xs, ys, marker="o", ms=3, lw=1.2, color=cmap(i % 20), ls="-" if h["causal"] else "--",
-                    label=h["label"])
-            positive = ys[np.isfinite(ys) & (ys > 0)]
-            if positive.size:
-                lowest = min(lowest, positive.min())
-        if np.isfinite(lowest):
+        conds = ["clean"] + [f"{sc}@{lv}" for lv in levels]
+        lines = [(i, h, np.array([h["errors"].get(c, np.nan) for c in conds], dtype=float))
+                 for i, h in enumerate(heads)]
+        lines = [(i, h, ys) for i, h, ys in lines if not np.all(np.isnan(ys))]
+        positive = np.concatenate([ys[np.isfinite(ys) & (ys > 0)] for _, _, ys in lines] or [np.zeros(0)])
+        floor = positive.min() / 1.5 if positive.size else None
+        for i, h, ys in lines:
+            style = dict(color=cmap(i % 20), ls="-" if h["causal"] else "--")
+            zero = np.isfinite(ys) & (ys <= 0)
+            shown = np.where(zero, floor, ys) if floor is not None else ys
+            ax.plot(xs, shown, marker="o", ms=3, lw=1.2, label=h["label"], **style)
+            if floor is not None and zero.any():
+                any_zero = True
+                ax.plot(xs[zero], shown[zero], ls="none", marker="v", ms=6, color=style["color"])
+        if floor is not None:
             ax.set_yscale("log")
-            ax.set_ylim(bottom=lowest / 1.5)
+            ax.set_ylim(bottom=floor / 1.2)
         ax.set_title(sc)
         ax.set_xticks(xs)
         ax.set_xlabel("severity (0: clean input)")
@@ -122,7 +128,10 @@ def plot_robustness(heads: Sequence[dict], scenarios: Sequence[str], levels: Seq
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7)
     fig.suptitle(title or f"robustness: {metric} against severity")
-    fig.tight_layout()
+    if any_zero:
+        fig.text(0.5, 0.005, "\u25bc on a panel's bottom edge: 0 (the input returned untouched), below any log axis",
+                 ha="center", va="bottom", fontsize=8)
+    fig.tight_layout(rect=(0, 0.03 if any_zero else 0, 1, 1))
     out = _save(fig, path)
     plt.close(fig)
     return out
