@@ -264,3 +264,30 @@ def test_a_cell_score_reports_its_throughput():
 
     assert CellScore(clips={}, frames=300, seconds=1.5).fps == 200.0
     assert CellScore(clips={}, frames=300, seconds=0.0).fps == float("inf")
+
+
+def test_render_draws_an_earlier_runs_table_and_figures_without_computing(tmp_path, capsys):
+    cfg = tmp_path / "lb.toml"
+    cfg.write_text('[leaderboard]\ndatasets = ["synthetic"]\nmethods = ["linear-fill", "butterworth"]\nseeds = 1\n'
+                   'scenarios = ["gaps"]\nlevels = [1, 2]\n'
+                   '[leaderboard.dataset_options.synthetic]\nn_clips = 6\nseconds = 2.0\n')
+    run = ["leaderboard", "--config", str(cfg), "--cache", str(tmp_path / "c"), "--executor", "serial",
+           "--no-progress", "--out", str(tmp_path / "run")]
+    assert main(run) == 0
+    results = tmp_path / "run" / "results.jsonl"
+    before = results.read_bytes()
+    board = (tmp_path / "run" / "leaderboard.md").read_text()
+    # another cache: nothing may be computed (figures 8 and 9 then draw the input alone)
+    render = ["leaderboard", "--config", str(cfg), "--cache", str(tmp_path / "empty"), "--no-progress",
+              "--out", str(tmp_path / "again"), "--render", str(results)]
+    capsys.readouterr()
+    assert main(render) == 0
+    assert "(0 computed" in capsys.readouterr().out
+    again = (tmp_path / "again" / "leaderboard.md").read_text()
+    assert again.replace("again/", "run/") == board  # the same table, naming the run's own command
+    assert sorted(p.name for p in (tmp_path / "again" / "plots").iterdir()) == \
+        sorted(p.name for p in (tmp_path / "run" / "plots").iterdir())
+    assert results.read_bytes() == before and not (tmp_path / "again" / "results.jsonl").exists()
+    assert main(render) == 2 and "exists; pass --force" in capsys.readouterr().err  # never overwrites
+    assert main(render[:-1] + [str(tmp_path / "nope.jsonl"), "--force"]) == 2
+    assert "nope.jsonl" in capsys.readouterr().err

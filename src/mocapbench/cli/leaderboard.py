@@ -72,25 +72,34 @@ def run_leaderboard(args) -> int:
     results_path = out / "results.jsonl"
     md_path = Path(args.markdown) if args.markdown else out / "leaderboard.md"
     # Every output is checked before any work, so a run never fails after an hour on a file.
-    for path in (results_path, md_path):
+    for path in ([] if args.render else [results_path]) + [md_path]:
         if path.exists() and not args.force:
             raise MocapbenchError(f"{path} exists; pass --force to replace it (the cache is kept either way), "
                                   "or choose another --out")
     cache = Path(args.cache) if args.cache else cache_dir() / "leaderboard"
     with outio.folder_lock(out):
-        results = leaderboard.run(cfg, str(cache), executor=args.executor, workers=args.workers,
-                                  scheduler=args.scheduler, progress=not args.no_progress)
-        results = replace(results, header=replace(results.header, command="mocapbench " + shlex.join(args.argv)))
-        write_results(results_path, results, overwrite=True)
+        if args.render:
+            # The table and figures of an earlier run, drawn again by this version's code; the
+            # results keep the command that made them.
+            results = load_results(args.render)
+            results_path = Path(args.render)
+        else:
+            results = leaderboard.run(cfg, str(cache), executor=args.executor, workers=args.workers,
+                                      scheduler=args.scheduler, progress=not args.no_progress)
+            results = replace(results, header=replace(results.header, command="mocapbench " + shlex.join(args.argv)))
+            write_results(results_path, results, overwrite=True)
         plots = {}
         if not args.no_plots:
             plots = make_plots(results, cfg, str(cache), out / "plots", relative_to=md_path.parent)
         _write_text(md_path, tables.markdown(results, command=results.header.command, plots=plots), force=True)
-    run = results.header.run
     print(headline_summary(results))
-    print(f"{run['cells']} cells ({run['cells_run']} computed, {run['cells'] - run['cells_run']} from cache); "
-          f"wrote {results_path}, {md_path}" + (f" and {sum(len(v) for v in plots.values())} plots in {out / 'plots'}"
-                                                 if plots else ""))
+    if args.render:
+        done = f"{len(results.records)} cells of {results_path} (0 computed); wrote {md_path}"
+    else:
+        run = results.header.run
+        done = (f"{run['cells']} cells ({run['cells_run']} computed, {run['cells'] - run['cells_run']} from cache); "
+                f"wrote {results_path}, {md_path}")
+    print(done + (f" and {sum(len(v) for v in plots.values())} plots in {out / 'plots'}" if plots else ""))
     return 0
 
 
@@ -162,6 +171,9 @@ def register(sub) -> None:
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--force", action="store_true", help="replace existing results and table")
+    p.add_argument("--render", metavar="RESULTS",
+                   help="compute nothing: write the table and plots of this earlier run's results.jsonl "
+                        "(with the same --config, the cache for figures 8 and 9) by this version's code")
     add_data_option(p)
     p.set_defaults(func=run_leaderboard)
 
