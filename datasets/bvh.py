@@ -646,6 +646,8 @@ def _parse_motion_header(text: str, pos: int, motion_line: int, path: str):
     line_no = motion_line + 1
     values = []
     for key, pattern in (("Frames", r"Frames\s*:\s*(\S*)\s*\Z"), ("Frame Time", r"Frame\s+Time\s*:\s*(\S*)\s*\Z")):
+        if pos >= len(text):  # no line left: name the last one, not one past the end
+            raise BVHError(f"the file ends where '{key}: ...' should follow", path=path, line=line_no - 1)
         line, pos2 = _next_line(text, pos)
         while not line.strip() and pos2 < len(text):  # blank lines between are harmless
             pos, line_no = pos2, line_no + 1
@@ -660,6 +662,8 @@ def _parse_motion_header(text: str, pos: int, motion_line: int, path: str):
         raise BVHError(f"Frames: {frames_tok!r} is not a whole number", path=path, line=fl)
     if not _NUMBER_RE.match(time_tok) or not float(time_tok) > 0 or not np.isfinite(float(time_tok)):
         raise BVHError(f"Frame Time: {time_tok!r} is not a positive number of seconds", path=path, line=tl)
+    if pos >= len(text) and not text.endswith("\n"):
+        line_no -= 1  # the file ends on the Frame Time line: an empty block starts there
     return int(frames_tok), float(time_tok), text[pos:], line_no
 
 
@@ -725,8 +729,9 @@ def _diagnose_motion(block: str, first_line: int, n_channels: int, n_frames: int
         frames += 1
         last_data_line = n
     if frames < n_frames:
+        # the line after the last one of values, unless the file ends on that one
         raise BVHError(f"truncated MOTION block: Frames: {n_frames} but only {frames} lines of values",
-                       path=path, line=last_data_line + 1)
+                       path=path, line=min(last_data_line + 1, first_line + len(lines) - 1))
 
 
 def _warn_huge(path: str, line: int, what: str, count: int) -> None:

@@ -346,3 +346,14 @@ def test_positions_agree_with_bvhio_on_a_shared_clip(bandai_files):
     f = next(p for p in bandai_files if "walk_normal_002" in p.name)
     b = bvh.load(f)
     np.testing.assert_allclose(b.positions(), _bvhio_positions(f, b.names), atol=2e-3)
+
+
+@pytest.mark.parametrize("end, message", [
+    ("Frames: 3", "the file ends where 'Frame Time: ...' should follow"),
+    ("Frame Time: 0.0333333", "truncated MOTION block: Frames: 3 but only 0"),
+    ("Frame Time: 0.0333333\n0 0 0 0 0 0 0 0 0 0 0 0", "truncated MOTION block: Frames: 3 but only 1"),
+])
+def test_a_file_cut_short_without_a_final_newline_names_its_last_line(end, message):
+    head = MINI[: MINI.index("Frames:")]
+    text = head + "Frames: 3\n" + end if not end.startswith("Frames") else head + end
+    _error(text, text.count("\n") + 1, message)  # the last line, never one past the end
