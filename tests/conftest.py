@@ -1,10 +1,18 @@
 """Shared fixtures. Real data is reached only through MOCAPBENCH_DATA (CI sets it)."""
 
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from mocapbench.config import DATA_ENV, data_dir
+
+# Property tests draw new examples on every run where one develops (so they keep finding
+# bugs), and the same examples in CI (so a red CI names a change, not a lucky draw):
+# .ci/run sets HYPOTHESIS_PROFILE=ci.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 BANDAI = "bandai-namco-1"
 
