@@ -440,7 +440,8 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     Each frame has its own damping ``mu * mean(a)`` on the rotation-vector step (so large
     rotations in weakly determined directions cost something), accepts only steps that lower
     its own cost (mu / 3 after a success, down to ``MIN_DAMPING``; mu * 10 after a failure),
-    and leaves the batch once a step gains less than ``rtol`` of its cost.
+    and leaves the batch once a step gains less than ``rtol`` of its cost, or once its cost
+    is below ``FIT_ATOL**2`` times its summed weight (solved to rounding).
 
     local: (T, J, 3, 3) start; targets: (T, J, 3); weights: (T, J) (the root's is ignored:
     it sits at the origin); prior: (T, J, 3, 3) or None; damping: the (T,) state an earlier
@@ -466,6 +467,10 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
 
 
 MIN_DAMPING = 1e-5  # m^2 per rad^2 per unit weight: a 3 mm lever's worth
+#: metres: a frame whose weighted rms miss is below this is solved to rounding and leaves the
+#: batch (a start the skeleton reaches exactly, such as the writer's swung start on an IK
+#: method's output, would otherwise fail every step on rounding noise and run them all)
+FIT_ATOL = 1e-10
 
 
 def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu):
@@ -480,6 +485,7 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
     cost = _cost(pos, targets, weights, plog, alpha)
     n = local.shape[-1]
     unit = weights.mean(axis=0) + 1e-12  # (T,) damping unit
+    floor = np.maximum(FIT_ATOL ** 2 * weights.sum(axis=0), 1e-30)  # (T,) cost solved to rounding
     active = np.arange(n)
     for _ in range(iterations):
         if active.size == 0:
@@ -521,6 +527,6 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
                 plog[..., take] = tplog[..., better]
         cost[take] = tcost[better]
         mu[active] = np.where(better, np.maximum(mu[active] / 3.0, MIN_DAMPING), mu[active] * 10.0)
-        done = (better & (old - tcost <= rtol * old)) | (mu[active] > 1e8) | (old <= 1e-30)
+        done = (better & (old - tcost <= rtol * old)) | (mu[active] > 1e8) | (old <= floor[active])
         active = active[~done]
     return local, pos
