@@ -1,3 +1,4 @@
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -71,6 +72,10 @@ def test_results_schema(first_run):
     assert set(timed) == {"identity", "linear-fill", REF} and all(v > 0 for v in timed.values())
     assert "median of 3 passes after a warm-up" in timing["how"]
     assert timing["how"] in tables.markdown(first_run)
+    if hasattr(os, "getloadavg"):  # how busy the machine was is part of the figure's description
+        load = timing["load"]
+        assert load["cpus"] == os.cpu_count() and 0 <= load["before"] and 0 <= load["max_during"]
+        assert f"load average was {load['before']:.2f} before the pass" in timing["how"]
 
 
 def test_results_round_trip_as_json_lines(first_run, tmp_path):

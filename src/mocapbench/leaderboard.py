@@ -422,6 +422,7 @@ def timing_pass(config: Config, records: List[Record], cache: Cache, progress: b
     for r in records:
         if r.protocol == "blind" and r.seed == 0:
             chosen.setdefault((r.dataset, r.label), r)
+    loads = [_load_average()]
     for (dataset, label), r in _progress(chosen.items(), progress, "time"):
         clips, frames = [], 0
         for clip in get_dataset(dataset, config.dataset_options.get(dataset, {})).clips("test", limit=config.limit):
@@ -442,9 +443,25 @@ def timing_pass(config: Config, records: List[Record], cache: Cache, progress: b
         one_pass()  # warm-up: caches, lazy imports, thread pools
         seconds = sorted(one_pass() for _ in range(config.timing_repeats))[config.timing_repeats // 2]
         rows.setdefault(dataset, {})[label] = frames / seconds if seconds > 0 else float("inf")
+        loads.append(_load_average())
     how = (f"median of {config.timing_repeats} passes after a warm-up, one process after all scoring, on up to "
            f"{config.timing_frames} test frames under {config.timing_condition} noise")
-    return {"how": how, "rows": rows}
+    out: Dict[str, Any] = {"how": how, "rows": rows}
+    if loads[0] is not None:
+        # How busy the machine was, so a reader can tell an idle measurement from a loaded one.
+        cpus = os.cpu_count() or 1
+        out["load"] = {"cpus": cpus, "before": loads[0], "max_during": max(loads[1:], default=loads[0])}
+        out["how"] = (f"{how}; the machine's 1-minute load average was {loads[0]:.2f} before the pass and at most "
+                      f"{out['load']['max_during']:.2f} during it ({cpus} CPUs; the pass itself keeps about one busy)")
+    return out
+
+
+def _load_average() -> Optional[float]:
+    """The 1-minute load average, or None where the platform has none."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
 
 
 def _progress(items, progress: bool, desc: str):
