@@ -21,6 +21,11 @@ ends with the same weights as an uninterrupted one.
 Validation clips are corrupted once, up front, from their own seed and never touch that
 generator; the validation loss is eq. 4 over whole clips, as ``denoise`` serves them.
 
+Mixed precision (:func:`resolve_precision`): on a CUDA GPU the forward pass and loss run under
+``torch.autocast`` by default, in bfloat16 where the GPU has it and float16 (with a gradient
+scaler, whose state the checkpoint keeps) where not; weights, optimizer state, validation
+and inference stay float32. On the CPU training is float32 unless asked otherwise.
+
 Imports torch (the ``learned`` extra): only load it from inside fit.
 """
 
@@ -42,6 +47,8 @@ from tqdm.auto import tqdm
 from mocapbench._optional import require
 from mocapbench.errors import MocapbenchError
 from mocapbench.noise import NoisySample, sample_rng
+
+from .gru import PRECISIONS
 
 torch = require("torch", extra="learned", purpose="the learned methods")
 F = torch.nn.functional
@@ -82,6 +89,7 @@ class TrainState:
     n_running: int = 0
     lanes: Optional[Dict[str, Any]] = None  # a stateful sampler's lanes (plain data)
     hidden: Optional[torch.Tensor] = None  # the hidden state those lanes carry
+    scaler: Optional[Dict[str, Any]] = None  # a float16 run's gradient scaler (plain numbers)
 
 
 @contextmanager
@@ -107,6 +115,42 @@ def resolve_device(spec: str = "auto") -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise MocapbenchError(f"device {spec!r} asked for, but this torch sees no CUDA GPU")
     return device
+
+
+_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def resolve_precision(spec: str, device: torch.device) -> str:
+    """``fp32``, ``bf16`` or ``fp16``: what ``spec`` means on ``device``. ``auto`` is mixed
+    precision on CUDA (bf16 where the GPU supports it, else fp16) and fp32 elsewhere."""
+    if spec not in PRECISIONS:
+        raise MocapbenchError(f"unknown precision {spec!r}; use one of {', '.join(PRECISIONS)}")
+    if spec != "auto":
+        return spec
+    if device.type != "cuda":
+        return "fp32"
+    return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+
+
+class MixedPrecision:
+    """The autocast context of the forward pass and the gradient scaler of one training run
+    (both inert at fp32, so a float32 run is the plain loop)."""
+
+    def __init__(self, precision: str, device, scaler_state: Optional[Dict[str, Any]] = None):
+        device = torch.device(device)
+        self.precision, self.device_type = precision, device.type
+        self.dtype = _DTYPES.get(precision)
+        # float16's narrow range needs loss scaling; bfloat16 has float32's range
+        self.scaler = torch.amp.GradScaler(device.type, enabled=precision == "fp16")
+        if scaler_state and self.scaler.is_enabled():
+            self.scaler.load_state_dict(scaler_state)
+
+    def autocast(self):
+        return torch.autocast(self.device_type, dtype=self.dtype or torch.float32, enabled=self.dtype is not None)
+
+    def state(self) -> Optional[Dict[str, Any]]:
+        """The scaler's state as plain numbers (None when there is no scaler)."""
+        return {k: v for k, v in self.scaler.state_dict().items()} if self.scaler.is_enabled() else None
 
 
 def device_name(device: torch.device) -> str:
@@ -323,13 +367,16 @@ def validation_loss(net, val_set: List[tuple]) -> Optional[float]:
 def train_loop(net, optimizer, cfg: TrainConfig, sampler: WindowSampler, noise, skeleton, fps: float,
                rng: np.random.Generator, state: TrainState, val_set: List[tuple], device,
                save: Optional[Callable[[TrainState], None]] = None, progress: bool = True,
-               desc: str = "train", on_step: Optional[Callable[[int], None]] = None) -> TrainState:
+               desc: str = "train", on_step: Optional[Callable[[int], None]] = None,
+               precision: str = "fp32") -> TrainState:
     """Run from ``state.iteration`` to ``cfg.iterations``; ``save(state)`` every
     ``checkpoint_every`` iterations, at the end, and on KeyboardInterrupt (then re-raised).
 
     A first Ctrl-C lets the running iteration finish, so the saved state is one the run
     passed through and resuming ends exactly where an uninterrupted run would; a second
-    Ctrl-C stops at once and keeps the last periodic checkpoint."""
+    Ctrl-C stops at once and keeps the last periodic checkpoint. ``precision``: ``fp32``,
+    or ``bf16`` / ``fp16`` mixed precision (:class:`MixedPrecision`)."""
+    amp = MixedPrecision(precision, device, state.scaler)
     net.train()
     params = [p for p in net.parameters() if p.requires_grad]
     bar = tqdm(total=cfg.iterations, initial=state.iteration, desc=desc, disable=not progress,
@@ -352,6 +399,7 @@ def train_loop(net, optimizer, cfg: TrainConfig, sampler: WindowSampler, noise, 
         state.wall_time_s = base_wall + time.perf_counter() - started
         state.rng_state = rng.bit_generator.state
         state.lanes = sampler.state() if hasattr(sampler, "state") else None
+        state.scaler = amp.state()
 
     def checkpoint() -> None:
         stamp()
@@ -371,15 +419,18 @@ def train_loop(net, optimizer, cfg: TrainConfig, sampler: WindowSampler, noise, 
                     group["lr"] = lr
                 sample, fresh = sampler.batch(rng, cfg.batch, noise, skeleton, fps)
                 h0 = initial_state(net, cfg.batch, state.hidden, fresh, cfg.h0_std, rng, device)
-                loss, h = loss_of(net, *_tensors(sample, device, cfg.corrupt_tol), cfg.bce_weight, h0,
-                                  cfg.vel_weight)
+                with amp.autocast():
+                    loss, h = loss_of(net, *_tensors(sample, device, cfg.corrupt_tol), cfg.bce_weight, h0,
+                                      cfg.vel_weight)
                 if cfg.stateful:
-                    state.hidden = h.detach()
+                    state.hidden = h.detach().float()
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                amp.scaler.scale(loss).backward()
                 if cfg.clip_grad:
+                    amp.scaler.unscale_(optimizer)  # clip the true gradients, not the scaled ones
                     torch.nn.utils.clip_grad_norm_(params, cfg.clip_grad)
-                optimizer.step()
+                amp.scaler.step(optimizer)  # skips the step when a float16 gradient overflowed
+                amp.scaler.update()
                 value = float(loss.detach())
                 if not math.isfinite(value):
                     raise MocapbenchError(f"training diverged at iteration {state.iteration} "

@@ -82,7 +82,10 @@ PAPER_ITERATIONS = 60_000  # the thesis's training budget
 ARCHITECTURE = ("layers", "hidden", "bidirectional", "gated", "mask_input")
 # Parameters added after the first checkpoints: at these values they enter no hash, so
 # checkpoints trained before they existed keep their hashes (and can be resumed).
-LATER = {"stateful": False, "h0_std": 0.0, "vel_weight": 0.0}
+LATER = {"stateful": False, "h0_std": 0.0, "vel_weight": 0.0, "precision": "auto"}
+#: training precisions: ``auto`` is mixed precision on CUDA, float32 on the CPU
+#: (:func:`mocapbench.methods._gru_train.resolve_precision`)
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 # Parameters that change neither the trained weights nor their meaning.
 RUNTIME = ("val_every", "checkpoint_every", "device", "checkpoint", "progress", "threads")
 
@@ -117,7 +120,8 @@ class GRUMethod(Method):
                  vel_weight: float = 0.0, clip_grad: Optional[float] = 1.0, bce_weight: float = 0.1,
                  corrupt_tol: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
                  val_every: int = 1_000, checkpoint_every: int = 1_000, device: str = "auto",
-                 checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None):
+                 checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None,
+                 precision: str = "auto"):
         self.layers, self.hidden = layers, hidden
         self.bidirectional, self.gated, self.mask_input = bidirectional, gated, mask_input
         self.iterations, self.batch, self.lr = iterations, batch, lr
@@ -127,7 +131,7 @@ class GRUMethod(Method):
         self.std_floor, self.seed = std_floor, seed
         self.val_every, self.checkpoint_every = val_every, checkpoint_every
         self.device, self.checkpoint, self.progress = device, checkpoint, progress
-        self.threads = threads
+        self.threads, self.precision = threads, precision
 
     @property
     def causal(self) -> bool:  # type: ignore[override]
@@ -168,6 +172,8 @@ class GRUMethod(Method):
             bad.append("threads")
         if isinstance(self.vel_weight, bool) or not isinstance(self.vel_weight, (int, float)) or not self.vel_weight >= 0:
             bad.append("vel_weight")
+        if self.precision not in PRECISIONS:
+            bad.append(f"precision (one of {', '.join(PRECISIONS)})")
         return bad
 
     def _refuse(self, bad: list) -> None:
@@ -244,8 +250,9 @@ class GRUMethod(Method):
         params = self.get_params()
         cfg = tr.TrainConfig(**{k: params[k] for k in tr.TrainConfig.__dataclass_fields__ if k in params})
         threads = int(self.threads or torch.get_num_threads())
+        precision = tr.resolve_precision(self.precision, device)
         base = {"skeleton": _skeleton_record(skeleton), "fps": fps, "device": str(device),
-                "device_name": tr.device_name(device), "threads": threads,
+                "device_name": tr.device_name(device), "threads": threads, "precision": precision,
                 "normalisation": {"source": "training clips", "frames": int(sum(c.n_frames for c in train)),
                                   "std_floor": self.std_floor}, **ident}
 
@@ -258,7 +265,8 @@ class GRUMethod(Method):
             state = tr.train_loop(net, optimizer, cfg, sampler, noise_model,
                                   skeleton, fps, rng, state, val_set, device,
                                   save=save if out is not None else None, progress=bool(self.progress),
-                                  desc=f"{self.family} {self.describe(vars(self))}", on_step=on_step)
+                                  desc=f"{self.family} {self.describe(vars(self))}", on_step=on_step,
+                                  precision=precision)
         self.net_ = net.eval()
         self.meta_ = self._meta(base, state)
         return self
@@ -302,7 +310,8 @@ class GRUMethod(Method):
                              "running": [state.running, state.n_running],
                              "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                              "torch": torch.__version__},
-                "rng": state.rng_state, "lanes": state.lanes}
+                "rng": state.rng_state, "lanes": state.lanes,
+                **({"scaler": state.scaler} if state.scaler else {})}
 
     def _restore(self, path, ident, net, optimizer, rng, sampler):
         from . import _checkpoint as ck  # imports torch (the learned extra)
@@ -326,7 +335,8 @@ class GRUMethod(Method):
         return tr.TrainState(iteration=t["iterations_done"], wall_time_s=t["wall_time_s"],
                              history=list(t["history"]), rng_state=meta["rng"],
                              running=t["running"][0], n_running=t["running"][1],
-                             lanes=meta.get("lanes"), hidden=None if hidden is None else hidden.to(net.mean.device))
+                             lanes=meta.get("lanes"), hidden=None if hidden is None else hidden.to(net.mean.device),
+                             scaler=meta.get("scaler"))
 
     # -- what a results table says about the training ----------------------------
     def training_info(self) -> Dict[str, Any]:
@@ -355,6 +365,7 @@ class GRUMethod(Method):
             "device": meta.get("device"),
             "device_name": meta.get("device_name"),
             "threads": meta.get("threads"),
+            "precision": meta.get("precision", "fp32"),
             "wall_time_s": t.get("wall_time_s"),
             "dataset": data.get("dataset"),
             "split": {"train": len(data.get("train", [])), "validation": len(data.get("validation", []))},
@@ -538,6 +549,8 @@ def _budget_note(info: Dict[str, Any]) -> str:
     threads = info.get("threads")
     parts.append(("CPU" if device == "cpu" else device)
                  + (f" ({threads} thread{'s' if threads > 1 else ''})" if threads and device == "cpu" else ""))
+    if info.get("precision") not in (None, "fp32"):
+        parts[-1] += f", {info['precision']} mixed precision"
     parts.append(_duration(info.get("wall_time_s")))
     if info.get("window") not in (None, 30) or info.get("stateful"):
         parts.append(f"{info['window']}-frame windows" + (", state carried along clips" if info.get("stateful") else ""))

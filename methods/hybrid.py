@@ -69,14 +69,15 @@ class HybridMethod(GRUMethod):
                  lr_step: int = 5_000, window: int = 60, clip_grad: Optional[float] = 1.0,
                  vel_weight: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
                  val_every: int = 500, checkpoint_every: int = 500, device: str = "auto",
-                 checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None):
+                 checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None,
+                 precision: str = "auto"):
         self.layers, self.hidden, self.bidirectional = layers, hidden, bidirectional
         self.iterations, self.batch, self.lr = iterations, batch, lr
         self.lr_decay, self.lr_step, self.window = lr_decay, lr_step, window
         self.clip_grad, self.vel_weight, self.std_floor, self.seed = clip_grad, vel_weight, std_floor, seed
         self.val_every, self.checkpoint_every = val_every, checkpoint_every
         self.device, self.checkpoint, self.progress = device, checkpoint, progress
-        self.threads = threads
+        self.threads, self.precision = threads, precision
 
     # the GRU pipeline's options this family does not offer
     stateful = False
