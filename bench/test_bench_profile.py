@@ -25,6 +25,7 @@ its goal is <= 10 s wall with ``kalman+ik``.
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import subprocess
@@ -140,7 +141,7 @@ def test_denoise_capture(benchmark, method, capture, tmp_path):
     path, zeroed = capture
     out = tmp_path / "out.bvh"
     cmd = [sys.executable, "-m", "mocapbench.cli", "denoise", str(path), "-m", method, "--missing-zero",
-           "-o", str(out), "--force", "-q"]
+           "-o", str(out), "--force", "-q", "--json"]
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 
     def cpu():
@@ -149,14 +150,18 @@ def test_denoise_capture(benchmark, method, capture, tmp_path):
 
     def run():
         start, start_cpu = time.perf_counter(), cpu()
-        subprocess.run(cmd, check=True, env=env, capture_output=True)
-        return time.perf_counter() - start, cpu() - start_cpu
+        done = subprocess.run(cmd, check=True, env=env, capture_output=True, text=True)
+        return time.perf_counter() - start, cpu() - start_cpu, json.loads(done.stdout)
 
-    wall, cpu_s = benchmark.pedantic(run, rounds=1, iterations=1)
+    wall, cpu_s, summary = benchmark.pedantic(run, rounds=1, iterations=1)
     written = bvhfile.load(out)
     assert written.n_frames == CAPTURE_FRAMES and zeroed > 0
     benchmark.extra_info.update(frames=CAPTURE_FRAMES, wall_s=round(wall, 2), cpu_s=round(cpu_s, 2),
                                 frames_per_s=round(CAPTURE_FRAMES / wall))
     flag = "" if wall <= CAPTURE_GOAL_S else "  > goal"
+    stages = summary["seconds"]
+    benchmark.extra_info.update(stages_s={k: round(v, 2) for k, v in stages.items()})
     print(f"\nmocapbench denoise -m {method}, {CAPTURE_FRAMES} frames at {FPS:g} fps: {wall:.1f} s wall, "
-          f"{cpu_s:.1f} s CPU (goal {CAPTURE_GOAL_S:g} s wall){flag}")
+          f"{cpu_s:.1f} s CPU (goal {CAPTURE_GOAL_S:g} s wall){flag}\n  stages: "
+          + ", ".join(f"{k} {v:.1f} s" for k, v in stages.items())
+          + f"; the rest (start-up, imports, method setup, diagnostics) {wall - sum(stages.values()):.1f} s")

@@ -319,6 +319,10 @@ def test_cli_summary_json_and_positions(cmu6, tmp_path, capsys):
                 "reconstruction_mm", "wall_time_s"):
         assert key in s
     assert s["method"] == "linear-fill+ik" and "not fitted" in s["fit"]
+    # the wall time, stage by stage, in the order the stages ran; they are parts of the whole
+    assert list(s["seconds"]) == ["read", "missing", "method", "rotations", "text", "write"]
+    assert all(v >= 0 for v in s["seconds"].values()) and sum(s["seconds"].values()) <= s["wall_time_s"]
+    assert s["seconds"]["method"] > 0
     assert s["missing"]["zero"]["joint_frames"] == 372 and s["positions"] == str(pos)
     arr = np.load(pos)
     cleaned = bvh.load(out)

@@ -73,7 +73,8 @@ class Denoised:
     """The result of :func:`denoise_capture`: the ``bvh`` to write (and its ``text``), the
     method's denoised world positions ``positions`` (T, J_body, 3, file units), the
     representation ``rep`` it returned, the ``masks`` of :func:`~mocapbench.missing.missing_masks` and the
-    reconstruction ``error`` (mm) of the written text against ``positions``."""
+    reconstruction ``error`` (mm) of the written text against ``positions``; ``seconds``: the
+    wall time of each stage (``missing``, ``method``, ``rotations``, ``text``)."""
 
     capture: Capture
     bvh: bvhfile.BVH
@@ -83,16 +84,20 @@ class Denoised:
     masks: Dict[str, Any]
     error: Dict[str, float]
     notes: List[str]
+    seconds: Dict[str, float]
 
 
 def denoise_capture(capture: Capture, method, *, missing_zero: bool = False, detect: bool = True,
                     zero_tol: float = DEFAULT_ZERO_TOL, bone_tol: float = DEFAULT_BONE_TOL,
                     jump_tol: float = DEFAULT_JUMP_TOL, digits: int = 10) -> Denoised:
     """Denoise a loaded capture with a prepared method and build the output file."""
+    clock = _Stages()
     masks = missing_masks(capture, missing_zero=missing_zero, detect=detect, zero_tol=zero_tol,
                           bone_tol=bone_tol, jump_tol=jump_tol)
+    clock.lap("missing")
     rep, mask, sk = masks["rep"], masks["mask"], capture.skeleton
     out = np.asarray(method.denoise(rep.copy(), mask.copy(), sk, capture.fps), dtype=np.float64)
+    clock.lap("method")
     if out.shape != rep.shape:
         raise MocapbenchError(f"the method returned shape {out.shape}, expected {rep.shape}")
     if not np.all(np.isfinite(out)):
@@ -101,11 +106,26 @@ def denoise_capture(capture: Capture, method, *, missing_zero: bool = False, det
     origin = fill_root(capture.world * capture.scale, ~masks["zero"][:, 0])[0, 0]
     positions = to_world(out, 0, origin) / capture.scale
     b, info = positions_to_bvh(capture.bvh, positions, sk, capture.offsets, capture.scale)
+    clock.lap("rotations")
     text = bvhfile.dumps(b, digits=digits)
     written = bvhfile.loads(text, path="<output>")
     error = reconstruction_error(written, positions, capture.scale)
+    clock.lap("text")
     notes = list(capture.notes) + list(masks["notes"]) + list(info["notes"])
-    return Denoised(capture, b, text, positions, out, masks, error, notes)
+    return Denoised(capture, b, text, positions, out, masks, error, notes, clock.seconds)
+
+
+class _Stages:
+    """Wall time per stage: ``lap(name)`` books the time since the previous lap."""
+
+    def __init__(self) -> None:
+        self.seconds: Dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self._last
+        self._last = now
 
 
 def sidecar_document(result: Denoised) -> Dict[str, Any]:
@@ -185,8 +205,10 @@ def denoise_file(source, output, method, method_name: str, *, params: Optional[D
             raise MocapbenchError(f"{p} is an input; it is never overwritten")
         if p.exists() and not force:
             raise MocapbenchError(f"{p} already exists; pass --force to replace it")
+    read_start = time.perf_counter()
     if capture is None:
         capture = load_capture(source, units=units)
+    read_s = time.perf_counter() - read_start
     data_skeleton = (fit or {}).get("skeleton")
     if data_skeleton is not None:
         err = body_topology_error(capture.skeleton, data_skeleton, (fit or {}).get("dataset", ""))
@@ -202,7 +224,10 @@ def denoise_file(source, output, method, method_name: str, *, params: Optional[D
     if positions:
         files[Path(positions)] = positions_payload(result, Path(positions))
     files[output] = result.text  # last: the BVH appears once everything else is in place
+    write_start = time.perf_counter()
     write_outputs(files, force=force, protect=inputs)
+    # where the time went: a long capture's user sees what to change (the method, mostly)
+    seconds = {"read": read_s, **result.seconds, "write": time.perf_counter() - write_start}
     return {
         "input": str(source),
         "output": str(output),
@@ -223,4 +248,5 @@ def denoise_file(source, output, method, method_name: str, *, params: Optional[D
         "reconstruction_mm": result.error,
         "notes": result.notes,
         "wall_time_s": time.perf_counter() - start,
+        "seconds": seconds,
     }

@@ -133,7 +133,9 @@ def format_summary(s: Dict[str, Any]) -> str:
         lines.append("  also        " + ", ".join(extra))
     for note in s.get("notes", []):
         lines.append(f"  note        {note}")
-    lines.append(f"  time        {s['wall_time_s']:.2f} s")
+    stages = s.get("seconds") or {}
+    lines.append(f"  time        {s['wall_time_s']:.2f} s"
+                 + (" (" + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + ")" if stages else ""))
     return "\n".join(lines)
 
 
