@@ -87,6 +87,7 @@ def robust_project(
     ridge: float = 0.0,
     variance: Optional[np.ndarray] = None,
     tol: float = 1e-3,
+    grams: Optional[Tuple[np.ndarray, np.ndarray]] = None,
 ) -> Tuple[np.ndarray, np.ndarray]:
     """Robust weighted least-squares fit of points to an affine subspace, one per row.
 
@@ -99,6 +100,8 @@ def robust_project(
     A row stops re-weighting once no weight of it moves by more than ``tol``; every row is
     solved at least once with its observed units at full weight.
 
+    ``grams``: :func:`subspace_grams` of ``basis``, when the caller keeps them.
+
     Returns the reconstruction (N, U, 3) and the final weights (N, U).
     """
     n, u_count, _ = x.shape
@@ -106,12 +109,7 @@ def robust_project(
     observed = np.asarray(observed, dtype=bool)
     xc = np.where(observed[..., None], x - mean, 0.0).reshape(n, 3 * u_count)
     flat_basis = np.ascontiguousarray(basis.reshape(3 * u_count, k))
-    # Per-unit Gram blocks: the normal matrix of a row is sum_u w_u B_u^T B_u, a matmul; the
-    # blocks are symmetric, so only their upper triangles are summed.
-    upper = np.triu_indices(k)
-    gram = np.einsum("uck,ucl->ukl", basis, basis)[:, upper[0], upper[1]]
-    full = np.empty((k, k), dtype=np.intp)  # entry (i, j) of a block -> its place in the triangle
-    full[upper] = full[upper[::-1]] = np.arange(upper[0].size)
+    gram, full = subspace_grams(basis) if grams is None else grams
     prior = JITTER * np.eye(k)
     if ridge > 0.0:
         prior = prior + np.diag(ridge / np.maximum(np.asarray(variance, dtype=np.float64), 1e-300))
@@ -125,6 +123,19 @@ def robust_project(
         _irls_rows(xc[lo:hi], observed[lo:hi], w[lo:hi], recon[lo:hi], flat_basis, gram, full.ravel(), prior, scale,
                    weight, n_iter, tol)
     return recon.reshape(n, u_count, 3) + mean, w
+
+
+def subspace_grams(basis: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Per-unit Gram blocks of ``basis`` (U, 3, k): the normal matrix of a row is
+    ``sum_u w_u B_u^T B_u``, a matmul over these. The blocks are symmetric, so only their
+    upper triangles are kept: ``(gram (U, k(k+1)/2), full (k, k))``, ``full`` giving each
+    entry of a block its place in the triangle. They depend on the basis alone."""
+    k = basis.shape[-1]
+    upper = np.triu_indices(k)
+    gram = np.einsum("uck,ucl->ukl", basis, basis)[:, upper[0], upper[1]]
+    full = np.empty((k, k), dtype=np.intp)
+    full[upper] = full[upper[::-1]] = np.arange(upper[0].size)
+    return gram, full
 
 
 def _irls_rows(xc, observed, w, recon, flat_basis, gram, full, prior, scale, weight, n_iter, tol) -> None:
@@ -344,6 +355,20 @@ class PCADenoiser(Method):
             value = int(np.searchsorted(ratio, self.DEFAULT_VARIANCE)) + 1
         return value
 
+    def _grams(self) -> Tuple[np.ndarray, np.ndarray]:
+        """:func:`subspace_grams` of ``components_``, kept per component count: a clip's
+        projection would otherwise rebuild them on every call (a short clip's main cost)."""
+        k = self.n_components_
+        cache = self.__dict__.get("_grams_cache")
+        if cache is None or cache[0] != k:
+            cache = self._grams_cache = (k, subspace_grams(self.components_))
+        return cache[1]
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_grams_cache", None)  # derived, and large: never pickled
+        return state
+
     @property
     def n_components_(self) -> int:
         return max(1, min(int(self.resolved("n_components")), len(self.explained_variance_)))
@@ -410,10 +435,36 @@ class PCADenoiser(Method):
         if max_k < 1:
             raise InputError(f"{type(self).__name__}.fit needs at least two training poses, got {rows.shape[0]}")
         pca = PCA(n_components=max_k, svd_solver="full").fit(rows)
+        self._grams_cache = None
         self.basis_ = pca.components_
         self.explained_variance_ = pca.explained_variance_
         self.explained_variance_ratio_ = pca.explained_variance_ratio_
         self.mean_ = pca.mean_.reshape(self._units, 3)
+        return self
+
+    def fitted_state(self) -> Dict[str, np.ndarray]:
+        """What ``denoise`` needs of the fit, as arrays (for a checkpoint that carries this
+        method as a stage): the first ``n_components_`` axes, their variances and variance
+        ratios, and the mean. :meth:`restore` takes it back."""
+        if not hasattr(self, "basis_"):
+            raise MocapbenchError(f"{type(self).__name__} must be fitted before its state is taken")
+        k = self.n_components_
+        return {"basis": self.basis_[:k], "variance": self.explained_variance_[:k],
+                "ratio": self.explained_variance_ratio_[:k], "mean": self.mean_}
+
+    def restore(self, state: Dict[str, np.ndarray], skeleton) -> "PCADenoiser":
+        """This method fitted from :meth:`fitted_state`'s arrays, for ``skeleton``."""
+        self._check_params()
+        self.n_joints_, self.root_ = skeleton.n_joints, skeleton.root
+        self._joints_ = self._pose_joints(self.n_joints_, self.root_)
+        basis, mean = np.asarray(state["basis"], dtype=np.float64), np.asarray(state["mean"], dtype=np.float64)
+        if mean.shape != (self._units, 3) or basis.ndim != 2 or basis.shape[1] != 3 * self._units:
+            raise MocapbenchError(f"{type(self).__name__}: a fitted state of shape {basis.shape} / {mean.shape} "
+                                  f"does not fit {self._units} units")
+        self._grams_cache = None
+        self.basis_, self.mean_ = basis, mean
+        self.explained_variance_ = np.asarray(state["variance"], dtype=np.float64)
+        self.explained_variance_ratio_ = np.asarray(state["ratio"], dtype=np.float64)
         return self
 
     def candidate_estimator(self, noisy, mask, skeleton, fps):
@@ -452,7 +503,7 @@ class PCADenoiser(Method):
         """(T, U, 3) pose rows -> their robust reconstruction (T, U, 3)."""
         recon, _ = robust_project(
             x, observed, self.mean_, self.components_, scale=self.scale_, weight=self.weight,
-            n_iter=int(self.n_iter), ridge=self.ridge_, variance=self.variance_,
+            n_iter=int(self.n_iter), ridge=self.ridge_, variance=self.variance_, grams=self._grams(),
         )
         return recon
 
@@ -624,7 +675,7 @@ class PCAWindowDenoiser(PCADenoiser):
         ow = op[idx].reshape(n_win, w * u_count)
         recon, _ = robust_project(
             xw, ow, self.mean_, self.components_, scale=self.scale_, weight=self.weight,
-            n_iter=int(self.n_iter), ridge=self.ridge_, variance=self.variance_,
+            n_iter=int(self.n_iter), ridge=self.ridge_, variance=self.variance_, grams=self._grams(),
         )
         taper = np.bartlett(w + 2)[1:-1]  # positive at both ends
         recon = recon.reshape(n_win, w, u_count, 3)

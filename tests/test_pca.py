@@ -1,6 +1,8 @@
 """The PCA-subspace denoisers: known answers on exact subspaces, a float64 reference loop,
 robustness to a planted error, mask invariance, the root filter, the conformance check."""
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ from mocapbench.methods.pca import (
     clean_root_displacement,
     robust_project,
     robust_weights,
+    subspace_grams,
 )
 from mocapbench.noise import NOISE, NoiseModel, NoisySample
 
@@ -420,3 +423,38 @@ def test_window_nanmedian_matches_numpy():
         warnings.simplefilter("ignore", RuntimeWarning)
         want = np.nanmedian(v, axis=-1)
     np.testing.assert_array_equal(window_nanmedian(v), want)
+
+
+@pytest.mark.parametrize("name", ["pca", "pca-window"])
+def test_fitted_state_restores_the_same_method(name):
+    """What a checkpoint carrying the method as a stage keeps: the restored method denoises
+    bit for bit as the fitted one, and a state of the wrong shape is refused."""
+    params = {"n_components": 6} if name == "pca" else {"n_components": 6, "window": 4, "hop": 2}
+    train = [toy_clip(s, name=f"t{s}") for s in range(3)]
+    fitted = create_method(name, **params).fit(train)
+    state = fitted.fitted_state()
+    assert state["basis"].shape[0] == 6 and state["variance"].shape == (6,)
+    back = create_method(name, **params).restore(state, toy_skeleton())
+    _, noisy, mask = toy_sample(2)
+    np.testing.assert_array_equal(back.denoise(noisy, mask, toy_skeleton(), 30.0),
+                                  fitted.denoise(noisy, mask, toy_skeleton(), 30.0))
+    with pytest.raises(MocapbenchError, match="does not fit"):
+        create_method(name, **params).restore({**state, "mean": state["mean"][1:]}, toy_skeleton())
+    with pytest.raises(MocapbenchError, match="must be fitted"):
+        create_method(name, **params).fitted_state()
+
+
+def test_gram_blocks_are_kept_per_component_count_and_never_pickled():
+    train = [toy_clip(s, name=f"t{s}") for s in range(3)]
+    m = create_method("pca-window", n_components=6, window=4, hop=2).fit(train)
+    _, noisy, mask = toy_sample(2)
+    first = m.denoise(noisy, mask, toy_skeleton(), 30.0)
+    grams = m._grams()
+    assert m._grams() is grams  # kept
+    np.testing.assert_array_equal(grams[0], subspace_grams(m.components_)[0])
+    m.set_params(n_components=5)
+    assert m._grams()[0].shape[1] == 5 * 6 // 2  # rebuilt for the new count
+    m.set_params(n_components=6)
+    copy = pickle.loads(pickle.dumps(m))
+    assert "_grams_cache" not in copy.__dict__
+    np.testing.assert_array_equal(copy.denoise(noisy, mask, toy_skeleton(), 30.0), first)
