@@ -55,7 +55,13 @@ def detector_flags(x: np.ndarray, mask: np.ndarray, skeleton, fps: float, causal
 
 
 class HybridNet(nn.Module):
-    def __init__(self, n_joints: int, hidden: int, layers: int, *, bidirectional: bool = False):
+    """``subspace=(k, units)``: the fill is a classical estimate (``pca-window``'s, whose
+    fitted state of ``k`` axes over ``units`` joint-frames travels in the ``fill_*`` buffers)
+    instead of the line; ``forward`` takes it as ``prior``, or computes it with the estimator
+    :meth:`attach_estimator` gave."""
+
+    def __init__(self, n_joints: int, hidden: int, layers: int, *, bidirectional: bool = False,
+                 subspace: Optional[Tuple[int, int]] = None):
         super().__init__()
         self.n_joints, self.hidden, self.layers, self.bidirectional = n_joints, hidden, layers, bidirectional
         self.causal = not bidirectional
@@ -70,6 +76,15 @@ class HybridNet(nn.Module):
             self.head.weight.zero_()
             self.head.bias.zero_()
         self._detect_on: Optional[Tuple[object, float]] = None
+        self.subspace = subspace
+        self._estimator = None  # numpy (x (T, J, 3), mask (T, J), skeleton, fps) -> (T, J, 3)
+        if subspace is not None:
+            k, units = subspace
+            # float64: the classical stage computes in numpy exactly as the method alone does
+            self.register_buffer("fill_basis", torch.zeros(k, 3 * units, dtype=torch.float64))
+            self.register_buffer("fill_variance", torch.zeros(k, dtype=torch.float64))
+            self.register_buffer("fill_ratio", torch.zeros(k, dtype=torch.float64))
+            self.register_buffer("fill_mean", torch.zeros(units, 3, dtype=torch.float64))
 
     def set_normalisation(self, mean: np.ndarray, std: np.ndarray) -> None:
         self.mean.copy_(torch.as_tensor(mean, dtype=self.mean.dtype))
@@ -79,6 +94,24 @@ class HybridNet(nn.Module):
         """The skeleton and rate the detector runs with when ``forward`` is given no flags."""
         self._detect_on = (skeleton, float(fps))
         return self
+
+    def attach_estimator(self, estimator) -> "HybridNet":
+        """The classical estimate of a subspace fill: ``estimator(x, mask, skeleton, fps)``."""
+        self._estimator = estimator
+        return self
+
+    def fill_state(self):
+        """The ``fill_*`` buffers as numpy arrays (``basis``, ``variance``, ``ratio``, ``mean``)."""
+        return {k: getattr(self, f"fill_{k}").detach().cpu().numpy() for k in ("basis", "variance", "ratio", "mean")}
+
+    def priors(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """(B, T, J, 3) classical estimates of every clip of a batch (numpy, one call per clip)."""
+        if self._estimator is None or self._detect_on is None:
+            raise MocapbenchError("a subspace-filled hybrid needs its estimate, or attach() and attach_estimator()")
+        skeleton, fps = self._detect_on
+        xs, ms = x.detach().cpu().double().numpy(), mask.detach().cpu().numpy()
+        out = np.stack([self._estimator(xi, mi, skeleton, fps) for xi, mi in zip(xs, ms)])
+        return torch.as_tensor(out, dtype=x.dtype, device=x.device)
 
     def flags(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(B, T, J) bool detector flags of every clip of a batch (numpy, one call per clip)."""
@@ -90,9 +123,11 @@ class HybridNet(nn.Module):
         return torch.as_tensor(out, device=x.device)
 
     # -- the fill ---------------------------------------------------------------
-    def fill(self, x: torch.Tensor, trusted: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def fill(self, x: torch.Tensor, trusted: torch.Tensor,
+             prior: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """(filled (B, T, J, 3), age (B, T, J) in [0, 1]) from x and its trusted entries
-        (B, T, J): see the module docstring."""
+        (B, T, J): see the module docstring; with ``prior`` (a subspace fill) the untrusted
+        entries take it instead of the line."""
         b, t, j, _ = x.shape
         idx = torch.arange(t, device=x.device).view(1, t, 1).expand(b, t, j)
         prev = torch.where(trusted, idx, torch.full_like(idx, -1)).cummax(dim=1).values
@@ -111,6 +146,8 @@ class HybridNet(nn.Module):
             line = at_prev + (at_next - at_prev) * w
             one_side = torch.where(has_prev.unsqueeze(-1), at_prev, torch.where(has_next.unsqueeze(-1), at_next, mean))
             filled = torch.where((has_prev & has_next).unsqueeze(-1), line, one_side)
+            if prior is not None:
+                filled = torch.where(trusted.unsqueeze(-1), x, prior)
             age = torch.minimum(torch.where(has_prev, idx - prev, cap), torch.where(has_next, nxt - idx, cap))
         return filled, age.clamp(max=AGE_CAP).to(x.dtype) / AGE_CAP
 
@@ -130,13 +167,18 @@ class HybridNet(nn.Module):
         return torch.where(trusted.unsqueeze(-1), x, est), h
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor, h: Optional[torch.Tensor] = None,
-                flags: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, None, torch.Tensor]:
+                flags: Optional[torch.Tensor] = None,
+                prior: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, None, torch.Tensor]:
         """x (B, T, J, 3) metres, mask (B, T, J) bool, flags (B, T, J) bool or None (then the
-        detector runs) -> (estimate (B, T, J, 3), None, final hidden state)."""
+        detector runs), prior (B, T, J, 3): a subspace fill's estimate, or None (then it is
+        computed, for a network with a subspace) -> (estimate (B, T, J, 3), None, final
+        hidden state)."""
         x = torch.where(mask.unsqueeze(-1), x, torch.zeros((), dtype=x.dtype, device=x.device))
         flagged = mask & (self.flags(x, mask) if flags is None else flags.to(torch.bool))
         trusted = mask & ~flagged
-        filled, age = self.fill(x, trusted)
+        if self.subspace is not None and prior is None:
+            prior = self.priors(x, mask)
+        filled, age = self.fill(x, trusted, prior)
         est, h = self.core(x, filled, age, trusted, flagged, h)
         return est, None, h
 

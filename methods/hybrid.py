@@ -143,11 +143,19 @@ class HybridMethod(GRUMethod):
         trusted = self.trusted(noisy, mask, skeleton, fps)
         device = net.mean.device
         x = np.where(mask[..., None], noisy, 0.0)
+        prior = self._prior(net, x, mask, skeleton, fps)
         with torch.no_grad():
             est, _, _ = net(torch.as_tensor(x, dtype=torch.float32, device=device)[None],
                             torch.as_tensor(mask, device=device)[None],
-                            flags=torch.as_tensor(mask & ~trusted, device=device)[None])
+                            flags=torch.as_tensor(mask & ~trusted, device=device)[None],
+                            prior=None if prior is None else torch.as_tensor(prior, dtype=torch.float32,
+                                                                             device=device)[None])
         return np.where(trusted[..., None], noisy, est[0].double().cpu().numpy())
+
+    def _prior(self, net, x, mask, skeleton, fps) -> Optional[np.ndarray]:
+        """The classical estimate a subspace fill starts from (None: this family's fill is the
+        network's own)."""
+        return None
 
     def stream(self, skeleton=None, fps=None):
         """A :class:`~mocapbench.methods._hybrid_model.Stream`: ``step(frame, mask)`` one frame
@@ -161,5 +169,115 @@ class HybridMethod(GRUMethod):
         return Stream(net, skeleton, fps, net.mean.device)
 
 
+class HybridPCAMethod(HybridMethod):
+    """``hybrid-pca``: the offline hybrid whose fill is ``pca-window``'s estimate.
+
+    Where the detector trusts a joint it passes through, as in ``hybrid``; every other entry
+    starts from what ``pca-window`` (:class:`~mocapbench.methods.pca.PCAWindowDenoiser`, a
+    robust fit of windows of poses to a subspace of clean ones) makes of the clip, and the
+    network learns a correction to that. Why: on the rebuilt entries the subspace fill is
+    far better than the line (``bench/hybrid_error_split.py``), and the pass-through is
+    better than the subspace fit on the trusted ones, so the untrained network (head at
+    zero) already starts from the better of both.
+
+    The subspace is fitted on the training clips when the network trains (not tuned: its
+    settings are the ``pca_*`` parameters, by default the values the blind protocol's tuner
+    chose for ``pca-window`` on bandai-namco-1's validation clips) and travels in the
+    checkpoint as buffers, so a checkpoint carries its whole method. Offline only.
+    Fitted state: ``net_`` and ``meta_``.
+    """
+
+    family = "hybrid-pca"
+    architecture_keys = HybridMethod.architecture_keys + (
+        "pca_window", "pca_hop", "pca_components", "pca_scale", "pca_ridge", "pca_keep", "pca_root")
+
+    def __init__(self, layers: int = 1, hidden: int = 256, *, bidirectional: bool = True,
+                 pca_window: int = 12, pca_hop: int = 6, pca_components: int = 96, pca_scale: float = 0.03,
+                 pca_ridge: float = 0.001, pca_keep: float = 0.02, pca_root: float = 0.02,
+                 iterations: int = 20_000, batch: int = 32, lr: float = 0.002, lr_decay: float = 0.5,
+                 lr_step: int = 5_000, window: int = 60, clip_grad: Optional[float] = 1.0,
+                 vel_weight: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
+                 val_every: int = 500, checkpoint_every: int = 500, device: str = "auto",
+                 checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None,
+                 precision: str = "auto"):
+        super().__init__(layers, hidden, bidirectional=bidirectional, iterations=iterations, batch=batch, lr=lr,
+                         lr_decay=lr_decay, lr_step=lr_step, window=window, clip_grad=clip_grad,
+                         vel_weight=vel_weight, std_floor=std_floor, seed=seed, val_every=val_every,
+                         checkpoint_every=checkpoint_every, device=device, checkpoint=checkpoint,
+                         progress=progress, threads=threads, precision=precision)
+        self.pca_window, self.pca_hop, self.pca_components = pca_window, pca_hop, pca_components
+        self.pca_scale, self.pca_ridge, self.pca_keep, self.pca_root = pca_scale, pca_ridge, pca_keep, pca_root
+
+    @classmethod
+    def conformance_params(cls) -> Dict[str, Any]:
+        return {**super().conformance_params(), "pca_window": 4, "pca_hop": 2, "pca_components": 8}
+
+    def _validate(self) -> None:
+        if not self.bidirectional:
+            raise MocapbenchError(f"{type(self).__name__}: pca-window reads later frames; the network must be "
+                                  f"bidirectional (offline)")
+        super()._validate()
+        self._subspace_method()._check_params()
+
+    @staticmethod
+    def describe(arch: Dict[str, Any]) -> str:
+        return f"offline {arch.get('layers')}x{arch.get('hidden')} hybrid GRU on a pca-window fill"
+
+    def _subspace_method(self):
+        from .pca import PCAWindowDenoiser
+
+        return PCAWindowDenoiser(window=self.pca_window, hop=self.pca_hop, n_components=self.pca_components,
+                                 scale=self.pca_scale, ridge=self.pca_ridge, keep_threshold=self.pca_keep,
+                                 root_threshold=self.pca_root)
+
+    def train_model(self, train, validation=(), **kwargs) -> "HybridPCAMethod":
+        """As :meth:`HybridMethod.train_model`, the subspace fitted on the training clips first."""
+        train = list(train)
+        self._validate()
+        self._subspace_fit = self._subspace_method().fit(train) if train else None
+        try:
+            return super().train_model(train, validation, **kwargs)
+        finally:
+            del self._subspace_fit  # not fitted state: the network's buffers keep it
+
+    def _build(self, n_joints: int, seed: int):
+        torch = _torch()
+
+        from ._hybrid_model import HybridNet  # imports torch (the learned extra)
+
+        units = int(self.pca_window) * (n_joints - 1)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            net = HybridNet(n_joints, self.hidden, self.layers, bidirectional=True,
+                            subspace=(int(self.pca_components), units))
+        fitted = getattr(self, "_subspace_fit", None)
+        if fitted is not None:
+            with torch.no_grad():
+                for key, value in fitted.fitted_state().items():
+                    getattr(net, f"fill_{key}").copy_(torch.as_tensor(value, dtype=torch.float64))
+        detect_on = getattr(self, "_detect_on", None)
+        net.attach_estimator(_SubspaceEstimate(self._subspace_method(), net))
+        return net.attach(*detect_on) if detect_on is not None else net
+
+    def _prior(self, net, x, mask, skeleton, fps) -> np.ndarray:
+        return net._estimator(x, mask, skeleton, fps)
+
+
+class _SubspaceEstimate:
+    """``pca-window``'s estimate from the network's ``fill_*`` buffers, restored on first use
+    (after a checkpoint's weights are loaded) for each skeleton it meets."""
+
+    def __init__(self, method, net):
+        self.method, self.net, self._for = method, net, None
+
+    def __call__(self, x, mask, skeleton, fps) -> np.ndarray:
+        key = skeleton.fingerprint()
+        if self._for != key:
+            self.method.restore(self.net.fill_state(), skeleton)
+            self._for = key
+        return self.method.denoise(x, mask, skeleton, fps)
+
+
 register_method("hybrid-causal", layers=1, hidden=256, bidirectional=False)(HybridMethod)
 register_method("hybrid", layers=1, hidden=256, bidirectional=True)(HybridMethod)
+register_method("hybrid-pca", layers=1, hidden=256, bidirectional=True)(HybridPCAMethod)
