@@ -5,7 +5,9 @@ Registered names:
 - ``hybrid-causal``: a GRU, the causal outlier detector and the causal fill (each joint's
   last trusted value); causal, and it streams (:meth:`HybridMethod.stream`);
 - ``hybrid``: a bidirectional GRU, the offline detector and the offline fill (the straight
-  line between a joint's trusted neighbours); offline.
+  line between a joint's trusted neighbours); offline;
+- ``hybrid-pca``: as ``hybrid``, the fill being ``pca-window``'s estimate of the clip
+  (:class:`HybridPCAMethod`); offline.
 
 A joint is trusted at a frame when it is observed (the mask) and the shared outlier detector
 (:func:`mocapbench.methods._robust.detect_outliers`, the one the robust filters and Kalman
