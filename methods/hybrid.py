@@ -262,6 +262,8 @@ class HybridPCAMethod(HybridMethod):
         return net.attach(*detect_on) if detect_on is not None else net
 
     def _prior(self, net, x, mask, skeleton, fps) -> np.ndarray:
+        if net._estimator is None:  # a network rebuilt from its arguments and state (the fit cache)
+            net.attach_estimator(_SubspaceEstimate(self._subspace_method(), net))
         return net._estimator(x, mask, skeleton, fps)
 
 

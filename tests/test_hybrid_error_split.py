@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.metrics import score
@@ -32,3 +33,22 @@ def test_parts_add_up_to_the_mse_metric():
     assert np.isclose(parts[:3].sum(), parts[3])
     sk = Skeleton(("a", "b", "c", "d"), np.array([-1, 0, 1, 1]), np.ones((4, 3)), root=0)
     assert np.isclose(parts[3], score(clean, pred, sk, ["mse"])["mse"])
+
+
+def test_fill_only_is_the_untrained_network():
+    """The hybrid with its output layer zeroed returns what its untrained network does."""
+    pytest.importorskip("torch", reason="the learned methods need the 'learned' extra")
+    from mocapbench.methods import create_method
+    from mocapbench.methods.conformance import FPS, toy_clip, toy_sample, toy_skeleton
+    from mocapbench.methods.hybrid import HybridPCAMethod
+
+    params = {**HybridPCAMethod.conformance_params(), "threads": 1}
+    train = [toy_clip(s, name=f"train{s}") for s in range(3)]
+    trained = create_method("hybrid-pca", **params).fit(train, noise="paper", seed=0)
+    untrained = create_method("hybrid-pca", **{**params, "iterations": 0}).fit(train, noise="paper", seed=0)
+    _, noisy, mask = toy_sample(4)
+    zeroed = hes.fill_only(trained)
+    np.testing.assert_allclose(zeroed.denoise(noisy, mask, toy_skeleton(), FPS),
+                               untrained.denoise(noisy, mask, toy_skeleton(), FPS), rtol=0, atol=1e-6)
+    assert not np.allclose(trained.denoise(noisy, mask, toy_skeleton(), FPS),
+                           untrained.denoise(noisy, mask, toy_skeleton(), FPS), atol=1e-6)
