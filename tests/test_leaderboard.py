@@ -72,10 +72,26 @@ def test_results_schema(first_run):
     assert set(timed) == {"identity", "linear-fill", REF} and all(v > 0 for v in timed.values())
     assert "median of 3 passes after a warm-up" in timing["how"]
     assert timing["how"] in tables.markdown(first_run)
-    if hasattr(os, "getloadavg"):  # how busy the machine was is part of the figure's description
+    if os.path.exists("/proc/stat"):  # how busy the machine was is part of the figure's description
         load = timing["load"]
-        assert load["cpus"] == os.cpu_count() and 0 <= load["before"] and 0 <= load["max_during"]
-        assert f"load average was {load['before']:.2f} before the pass" in timing["how"]
+        assert load["cpus"] == os.cpu_count() and 0 <= load["others_busy"] <= load["cpus"] + 0.5
+        assert f"other processes kept {load['others_busy']:.2f} of the {load['cpus']} CPUs busy" in timing["how"]
+
+
+@pytest.mark.parametrize("busy, own, others", [(30.0, 10.0, 2.0), (12.0, 10.0, 0.2), (3.0, 10.0, 0.0)])
+def test_the_timing_pass_counts_other_processes_cpu_not_its_own(monkeypatch, busy, own, others):
+    """Over a 10 s pass the machine's busy CPU time (/proc/stat) grew by ``busy`` seconds and
+    the pass's own by ``own``: the rest, per second, is what other processes used (never
+    below zero: the two clocks tick differently)."""
+    busy_at = iter([100.0, 100.0 + busy])
+    own_at = iter([5.0, 5.0 + own])
+    clock = iter([0.0, 10.0])
+    monkeypatch.setattr(leaderboard, "_busy_seconds", lambda: next(busy_at))
+    monkeypatch.setattr(leaderboard, "_own_seconds", lambda: next(own_at))
+    monkeypatch.setattr(leaderboard.time, "perf_counter", lambda: next(clock))
+    out = leaderboard.timing_pass(Config(datasets=["synthetic"], methods=["identity"]), [], cache=None)
+    assert out["load"]["others_busy"] == pytest.approx(others)
+    assert f"other processes kept {others:.2f} of the" in out["how"]
 
 
 def test_results_round_trip_as_json_lines(first_run, tmp_path):

@@ -422,7 +422,7 @@ def timing_pass(config: Config, records: List[Record], cache: Cache, progress: b
     for r in records:
         if r.protocol == "blind" and r.seed == 0:
             chosen.setdefault((r.dataset, r.label), r)
-    loads = [_load_average()]
+    begin = (time.perf_counter(), _busy_seconds(), _own_seconds())
     for (dataset, label), r in _progress(chosen.items(), progress, "time"):
         clips, frames = [], 0
         for clip in get_dataset(dataset, config.dataset_options.get(dataset, {})).clips("test", limit=config.limit):
@@ -443,25 +443,39 @@ def timing_pass(config: Config, records: List[Record], cache: Cache, progress: b
         one_pass()  # warm-up: caches, lazy imports, thread pools
         seconds = sorted(one_pass() for _ in range(config.timing_repeats))[config.timing_repeats // 2]
         rows.setdefault(dataset, {})[label] = frames / seconds if seconds > 0 else float("inf")
-        loads.append(_load_average())
     how = (f"median of {config.timing_repeats} passes after a warm-up, one process after all scoring, on up to "
            f"{config.timing_frames} test frames under {config.timing_condition} noise")
     out: Dict[str, Any] = {"how": how, "rows": rows}
-    if loads[0] is not None:
-        # How busy the machine was, so a reader can tell an idle measurement from a loaded one.
+    busy = _busy_seconds()
+    if begin[1] is not None and busy is not None:
+        # How busy the machine was apart from this pass, so a reader can tell an idle
+        # measurement from a loaded one: all CPU time spent minus this process's own.
+        wall = max(time.perf_counter() - begin[0], 1e-9)
+        others = max(0.0, (busy - begin[1]) - (_own_seconds() - begin[2])) / wall
         cpus = os.cpu_count() or 1
-        out["load"] = {"cpus": cpus, "before": loads[0], "max_during": max(loads[1:], default=loads[0])}
-        out["how"] = (f"{how}; the machine's 1-minute load average was {loads[0]:.2f} before the pass and at most "
-                      f"{out['load']['max_during']:.2f} during it ({cpus} CPUs; the pass itself keeps about one busy)")
+        out["load"] = {"cpus": cpus, "others_busy": others, "seconds": wall}
+        out["how"] = (f"{how}; other processes kept {others:.2f} of the {cpus} CPUs busy on average "
+                      f"during the pass")
     return out
 
 
-def _load_average() -> Optional[float]:
-    """The 1-minute load average, or None where the platform has none."""
+def _busy_seconds() -> Optional[float]:
+    """CPU seconds every process has spent busy since boot (Linux's /proc/stat), or None."""
     try:
-        return float(os.getloadavg()[0])
-    except (AttributeError, OSError):
+        with open("/proc/stat") as fh:
+            fields = fh.readline().split()
+        ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    except (OSError, ValueError):
         return None
+    if not fields or fields[0] != "cpu" or len(ticks) < 5:
+        return None
+    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def _own_seconds() -> float:
+    """CPU seconds of this process, its threads and its waited-for children."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def _progress(items, progress: bool, desc: str):
