@@ -42,6 +42,7 @@ left at ``None``.
 from __future__ import annotations
 
 import copy
+import weakref
 from typing import Dict, Optional, Tuple
 
 import numpy as np
@@ -254,6 +255,10 @@ def augmented_positions(clip, rotations: int, mirror: bool):
 # -- the denoisers ----------------------------------------------------------------------------
 
 
+#: each fitted PCA method's Gram blocks (see ``PCADenoiser._grams``), dropped with the method
+_GRAMS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 @register_method("pca", causal=True)
 class PCADenoiser(Method):
     """Robust projection of every frame's pose onto a PCA subspace of clean poses.
@@ -357,17 +362,13 @@ class PCADenoiser(Method):
 
     def _grams(self) -> Tuple[np.ndarray, np.ndarray]:
         """:func:`subspace_grams` of ``components_``, kept per component count: a clip's
-        projection would otherwise rebuild them on every call (a short clip's main cost)."""
+        projection would otherwise rebuild them on every call (a short clip's main cost).
+        Kept beside the method, not in it: derived, large, and no part of its fitted state."""
         k = self.n_components_
-        cache = self.__dict__.get("_grams_cache")
+        cache = _GRAMS.get(self)
         if cache is None or cache[0] != k:
-            cache = self._grams_cache = (k, subspace_grams(self.components_))
+            cache = _GRAMS[self] = (k, subspace_grams(self.components_))
         return cache[1]
-
-    def __getstate__(self):
-        state = dict(self.__dict__)
-        state.pop("_grams_cache", None)  # derived, and large: never pickled
-        return state
 
     @property
     def n_components_(self) -> int:
@@ -435,7 +436,7 @@ class PCADenoiser(Method):
         if max_k < 1:
             raise InputError(f"{type(self).__name__}.fit needs at least two training poses, got {rows.shape[0]}")
         pca = PCA(n_components=max_k, svd_solver="full").fit(rows)
-        self._grams_cache = None
+        _GRAMS.pop(self, None)
         self.basis_ = pca.components_
         self.explained_variance_ = pca.explained_variance_
         self.explained_variance_ratio_ = pca.explained_variance_ratio_
@@ -461,7 +462,7 @@ class PCADenoiser(Method):
         if mean.shape != (self._units, 3) or basis.ndim != 2 or basis.shape[1] != 3 * self._units:
             raise MocapbenchError(f"{type(self).__name__}: a fitted state of shape {basis.shape} / {mean.shape} "
                                   f"does not fit {self._units} units")
-        self._grams_cache = None
+        _GRAMS.pop(self, None)
         self.basis_, self.mean_ = basis, mean
         self.explained_variance_ = np.asarray(state["variance"], dtype=np.float64)
         self.explained_variance_ratio_ = np.asarray(state["ratio"], dtype=np.float64)

@@ -444,7 +444,7 @@ def test_fitted_state_restores_the_same_method(name):
         create_method(name, **params).fitted_state()
 
 
-def test_gram_blocks_are_kept_per_component_count_and_never_pickled():
+def test_gram_blocks_are_kept_per_component_count_beside_the_method():
     train = [toy_clip(s, name=f"t{s}") for s in range(3)]
     m = create_method("pca-window", n_components=6, window=4, hop=2).fit(train)
     _, noisy, mask = toy_sample(2)
@@ -455,6 +455,9 @@ def test_gram_blocks_are_kept_per_component_count_and_never_pickled():
     m.set_params(n_components=5)
     assert m._grams()[0].shape[1] == 5 * 6 // 2  # rebuilt for the new count
     m.set_params(n_components=6)
+    # nothing of it on the method: its state (what the fit cache and pickle store) is unchanged
+    assert set(vars(m)) == set(vars(create_method("pca-window", n_components=6, window=4, hop=2).fit(train)))
     copy = pickle.loads(pickle.dumps(m))
-    assert "_grams_cache" not in copy.__dict__
     np.testing.assert_array_equal(copy.denoise(noisy, mask, toy_skeleton(), 30.0), first)
+    m.fit(train[:2])  # a new fit drops the kept blocks
+    assert not np.array_equal(m._grams()[0], grams[0])
