@@ -56,6 +56,7 @@ from mocapbench.noise import NOISE
 from ._robust import detect_outliers
 from .base import register_method
 from .gru import GRUMethod, _torch
+from .pca import PCAWindowDenoiser
 
 
 class HybridMethod(GRUMethod):
@@ -226,8 +227,6 @@ class HybridPCAMethod(HybridMethod):
         return f"offline {arch.get('layers')}x{arch.get('hidden')} hybrid GRU on a pca-window fill"
 
     def _subspace_method(self):
-        from .pca import PCAWindowDenoiser
-
         return PCAWindowDenoiser(window=self.pca_window, hop=self.pca_hop, n_components=self.pca_components,
                                  scale=self.pca_scale, ridge=self.pca_ridge, keep_threshold=self.pca_keep,
                                  root_threshold=self.pca_root)
