@@ -70,13 +70,7 @@ def _paper_noise():
         pytest.skip("the shared 'paper' noise model is not registered")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Networks this small run faster on one thread; on a loaded machine several times faster."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # -- registry -----------------------------------------------------------------

@@ -25,12 +25,7 @@ TRAIN = [toy_clip(s, name=f"train{s}") for s in range(3)]
 VAL = [toy_clip(10, name="val0")]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(**params):
