@@ -150,7 +150,7 @@ class MixedPrecision:
 
     def state(self) -> Optional[Dict[str, Any]]:
         """The scaler's state as plain numbers (None when there is no scaler)."""
-        return {k: v for k, v in self.scaler.state_dict().items()} if self.scaler.is_enabled() else None
+        return dict(self.scaler.state_dict()) if self.scaler.is_enabled() else None
 
 
 def device_name(device: torch.device) -> str:
