@@ -669,7 +669,7 @@ def _parse_motion_header(text: str, pos: int, motion_line: int, path: str):
 
 def _parse_motion_block(block: str, first_line: int, n_channels: int, n_frames: int, path: str) -> np.ndarray:
     """(n_frames, n_channels) values; every line must hold exactly n_channels numbers."""
-    if n_channels == 0 or not block.strip():
+    if n_channels == 0 or not block or block.isspace():  # not block.strip(), without a copy
         if n_frames == 0 or n_channels == 0:
             return np.zeros((n_frames, n_channels))
         _diagnose_motion(block, first_line, n_channels, n_frames, path)

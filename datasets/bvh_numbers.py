@@ -23,7 +23,11 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["parse_block", "MAX_TOKEN"]
+from mocapbench.compiled import MIN_WORK, load
+
+KERNELS = "mocapbench.datasets._kernels"
+
+__all__ = ["parse_block", "parse_block_numpy", "MAX_TOKEN"]
 
 #: Longest token (bytes) the vectorised path reads; longer ones go through ``float()``.
 MAX_TOKEN = 16
@@ -122,6 +126,18 @@ def _tokens(w0: np.ndarray, w1: np.ndarray, tail: np.ndarray, length: np.ndarray
 
 
 def parse_block(data: bytes, n_frames: int, n_channels: int) -> Optional[np.ndarray]:
+    """The (n_frames, n_channels) values of a MOTION block's bytes, or ``None`` when the block
+    is not one frame per line of plain numbers (see :func:`parse_block_numpy`). Blocks of at
+    least :data:`mocapbench.compiled.MIN_WORK` values take the compiled pass of
+    :mod:`mocapbench.datasets._kernels` (where it loads), which gives the same values bit for bit
+    (``bench/test_bench_bvh.py::test_motion_text_to_floats`` times both)."""
+    kernels = load(KERNELS) if n_frames > 0 and n_channels > 0 and n_frames * n_channels >= MIN_WORK else None
+    if kernels is not None:
+        return kernels.parse_block_compiled(data, n_frames, n_channels)
+    return parse_block_numpy(data, n_frames, n_channels)
+
+
+def parse_block_numpy(data: bytes, n_frames: int, n_channels: int) -> Optional[np.ndarray]:
     """The (n_frames, n_channels) values of a MOTION block's bytes (one frame per line, values
     separated by spaces or tabs), or ``None`` when the block is not such a block of plain
     numbers (the caller's slow path then finds and reports the defect).

@@ -20,6 +20,8 @@ from typing import Tuple, Union
 
 import numpy as np
 
+from mocapbench.compiled import MIN_WORK, load
+
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 #: Gimbal lock threshold on cos(middle angle) (or sin for proper Euler orders): below it the
@@ -185,6 +187,18 @@ def frame_blocks(n_frames: int, block: int = FK_BLOCK):
 def fk_columns(parents, local: np.ndarray) -> np.ndarray:
     """World transforms (3, 4, J, T) ``[R | p]`` from local ones ``[R | t]`` laid out frames-last:
     ``local[a, b, j]`` is entry (a, b) of joint j's local transform over the frames.
+
+    Blocks of at least :data:`mocapbench.compiled.MIN_WORK` joint-frames take the compiled
+    kernel of :mod:`mocapbench.datasets._kernels` (where it loads), smaller ones
+    :func:`fk_columns_numpy`; both give the same values bit for bit."""
+    kernels = load("mocapbench.datasets._kernels") if local.shape[2] * local.shape[3] >= MIN_WORK else None
+    if kernels is not None:
+        return kernels.fk_columns_compiled(parents, local)
+    return fk_columns_numpy(parents, local)
+
+
+def fk_columns_numpy(parents, local: np.ndarray) -> np.ndarray:
+    """:func:`fk_columns` in numpy.
 
     One loop over joints; each step is a few whole-array multiplications and additions over
     the frames. The arithmetic is fixed: entry (a, c) of ``parent_R @ local_R`` is

@@ -1,5 +1,6 @@
-"""The vectorised MOTION reader (datasets.bvh_numbers) against the exact slow path and float(),
-and the one forward kinematics against the plain reference loop, bit for bit."""
+"""The MOTION readers (datasets.bvh_numbers: the vectorised numpy one and the compiled one of
+datasets._kernels) against the exact slow path and float(), and the forward kinematics (numpy
+and compiled) against the plain reference loop, bit for bit."""
 
 import warnings
 
@@ -8,8 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mocapbench import compiled
 from mocapbench.datasets import bvh, bvh_numbers
-from mocapbench.datasets.kinematics import euler_to_matrix, forward_kinematics
+from mocapbench.datasets.kinematics import euler_to_matrix, fk_columns_numpy, forward_kinematics
 from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.testing.kinematics import forward_kinematics_reference
 
@@ -31,9 +33,24 @@ def block_of(tokens, per_line):
     return ("\n".join(lines) + "\n").encode()
 
 
-def parse(tokens, per_line=None):
+def _kernels():
+    k = compiled.load(bvh_numbers.KERNELS)
+    if k is None:
+        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+    return k
+
+
+def _compiled(data, n_frames, n_channels):
+    return _kernels().parse_block_compiled(data, n_frames, n_channels)
+
+
+#: Both readers, whatever the size of the block (parse_block picks by size).
+READERS = pytest.mark.parametrize("read", [bvh_numbers.parse_block_numpy, _compiled], ids=["numpy", "compiled"])
+
+
+def parse(tokens, per_line=None, read=bvh_numbers.parse_block):
     per_line = per_line or len(tokens)
-    return bvh_numbers.parse_block(block_of(tokens, per_line), len(tokens) // per_line, per_line)
+    return read(block_of(tokens, per_line), len(tokens) // per_line, per_line)
 
 
 # -- the shared clips ----------------------------------------------------------------------
@@ -50,44 +67,52 @@ def test_every_shared_clip_reads_bit_for_bit_as_the_exact_path(bandai_files):
 
 
 # -- tokens, against float() -----------------------------------------------------------------
-def test_hand_picked_tokens():
+@READERS
+def test_hand_picked_tokens(read):
     toks = ["0", "-0", "+0", "-0.0", "0.5", ".5", "-.5", "5.", "+5", "007", "-0.000001", "123456789012345",
             "1e5", "1E-5", "-3.38756e-05", "5.1072e-06", "2.5e+3", "1.e2", "-9.99999e-08", "92.1273",
             "9007199254740993", "0.1", "0.30000000000000004", "1e22", "1e-22", "4.9e-324", "1.7976931348623157e308"]
-    got = parse(toks)
+    got = parse(toks, read=read)
     assert got is not None
     assert np.array_equal(bits(got[0]), bits([float(t) for t in toks]))
     assert np.signbit(got[0, 1]) and np.signbit(got[0, 3]) and not np.signbit(got[0, 2])
 
 
-def test_tokens_beyond_the_vectorised_range_go_through_float():
+@READERS
+def test_tokens_beyond_the_vectorised_range_go_through_float(read):
     # 20 digits, 17 digits, exponents past 22, 4-digit exponents: read one by one, exactly.
     toks = ["12345678901234567890", "0.12345678901234567", "-1.5e-30", "3e300", "1e0100", "2.2250738585072014e-308",
             "123456789.123456789", "1" * 40]
-    got = parse(toks)
+    got = parse(toks, read=read)
     assert np.array_equal(bits(got[0]), bits([float(t) for t in toks]))
 
 
 @pytest.mark.parametrize("bad", ["1.2.3", "1e", "1e+", "--1", "+-1", "1-2", "1e5.5", "1e5e5", "e5", ".", "-", "-.",
                                  "nan", "inf", "-inf", "0x10", "1_0", "1,5", "1/2", "٣", "1e5-", ".e5", "1..", "abc"])
-def test_a_token_that_is_not_a_number_is_not_vouched_for(bad):
-    assert parse(["1.5", bad, "2"]) is None
+@READERS
+def test_a_token_that_is_not_a_number_is_not_vouched_for(bad, read):
+    assert parse(["1.5", bad, "2"], read=read) is None
 
 
-def test_a_control_byte_is_not_a_separator():
+@READERS
+def test_a_control_byte_is_not_a_separator(read):
     data = b"1 2\x0c3\n4 5 6\n"
-    assert bvh_numbers.parse_block(data, 2, 3) is None
-    assert bvh_numbers.parse_block(b"1 2\t3\r\n4  5 6\n\n", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]
+    assert read(data, 2, 3) is None
+    assert read(b"1 2\t3\r\n4  5 6\n\n", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]
 
 
-def test_one_frame_per_line():
-    assert bvh_numbers.parse_block(b"1 2 3 4\n5 6\n", 2, 3) is None  # a frame across lines
-    assert bvh_numbers.parse_block(b"1 2 3 4 5 6\n", 2, 3) is None  # two frames on a line
-    assert bvh_numbers.parse_block(b"1 2 3\n4 5 6\n7 8 9\n", 2, 3) is None  # too many values
-    assert bvh_numbers.parse_block(b"\n\n1 2 3\n\n4 5 6", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]
+@READERS
+def test_one_frame_per_line(read):
+    assert read(b"1 2 3 4\n5 6\n", 2, 3) is None  # a frame across lines
+    assert read(b"1 2 3 4 5 6\n", 2, 3) is None  # two frames on a line
+    assert read(b"1 2 3\n4 5 6\n7 8 9\n", 2, 3) is None  # too many values
+    assert read(b"1 2 3\n4 5 6\n", 3, 3) is None  # too few
+    assert read(b"\n\n1 2 3\n\n4 5 6", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]
+    assert read(b"1 2 3\n \t\r\n4 5 6 \r\n", 2, 3).tolist() == [[1, 2, 3], [4, 5, 6]]  # a line of blanks
 
 
-def test_a_long_block_reads_across_its_slices():
+@READERS
+def test_a_long_block_reads_across_its_slices(read):
     # About 1 MB: several slices of whole lines, lines with and without trailing spaces,
     # the last one without a line break.
     rng = np.random.default_rng(7)
@@ -97,9 +122,9 @@ def test_a_long_block_reads_across_its_slices():
              for i, row in enumerate(values)]
     data = "\n".join(lines).encode()
     assert len(data) > 4 * bvh_numbers._SLICE
-    got = bvh_numbers.parse_block(data, 3000, 40)
+    got = read(data, 3000, 40)
     assert np.array_equal(bits(got.ravel()), bits([float(t) for t in data.split()]))
-    assert bvh_numbers.parse_block(data, 2999, 40) is None and bvh_numbers.parse_block(data, 3000, 41) is None
+    assert read(data, 2999, 40) is None and read(data, 3000, 41) is None
 
 
 digits = st.text("0123456789", min_size=0, max_size=20)
@@ -110,11 +135,12 @@ token = st.builds(
                                      st.text("0123456789", min_size=1, max_size=4))))
 
 
+@READERS
 @settings(max_examples=300, deadline=None)
-@given(st.lists(token, min_size=1, max_size=40), st.integers(1, 4))
-def test_generated_tokens_read_as_float_reads_them(tokens, rows):
+@given(tokens=st.lists(token, min_size=1, max_size=40), rows=st.integers(1, 4))
+def test_generated_tokens_read_as_float_reads_them(read, tokens, rows):
     tokens = tokens * rows
-    got = parse(tokens, per_line=len(tokens) // rows)
+    got = parse(tokens, per_line=len(tokens) // rows, read=read)
     valid = all(bvh._NUMBER_RE.match(t) for t in tokens)
     if not valid:
         assert got is None
@@ -123,13 +149,41 @@ def test_generated_tokens_read_as_float_reads_them(tokens, rows):
     assert np.array_equal(bits(got.ravel()), bits([float(t) for t in tokens]))
 
 
+@READERS
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=1, max_size=30),
-       st.sampled_from(["{!r}", "{:.6g}", "{:.10g}", "{:.6f}", "{:e}"]))
-def test_numbers_as_writers_print_them(values, fmt):
+@given(values=st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=1, max_size=30),
+       fmt=st.sampled_from(["{!r}", "{:.6g}", "{:.10g}", "{:.6f}", "{:e}"]))
+def test_numbers_as_writers_print_them(read, values, fmt):
     tokens = [fmt.format(v) for v in values]
-    got = parse(tokens)
+    got = parse(tokens, read=read)
     assert np.array_equal(bits(got[0]), bits([float(t) for t in tokens]))
+
+
+def test_the_compiled_reader_hands_long_tokens_to_float_however_many():
+    # Tokens it cannot vouch for in one IEEE operation are read by float() afterwards; more
+    # than MAX_ODD of them and it parses once more with room for all.
+    toks = ["1.2345678901234567890", "-7.5e-40", "3e300", "1" * 20, "0.5", "1e22", "9007199254740993", "1e-22"]
+    got = _compiled(block_of(toks, 4), 2, 4)
+    assert np.array_equal(bits(got.ravel()), bits([float(t) for t in toks]))
+    many = ["1.2345678901234567890"] * (_kernels().MAX_ODD + 4) + ["2"] * 4
+    got = _kernels().parse_block_compiled(block_of(many, 8), len(many) // 8, 8)
+    assert np.array_equal(bits(got.ravel()), bits([float(t) for t in many]))
+
+
+def test_parse_block_uses_numpy_where_numba_does_not_import(monkeypatch):
+    rng = np.random.default_rng(1)
+    data = "\n".join(" ".join(f"{v:.6g}" for v in row) for row in rng.normal(0, 30, (200, 30))).encode()
+    assert 200 * 30 >= compiled.MIN_WORK
+    kernels = _kernels()
+    calls = []
+    real = kernels.parse_block_compiled
+    monkeypatch.setattr(kernels, "parse_block_compiled", lambda *a: calls.append(1) or real(*a))
+    with_numba = bvh_numbers.parse_block(data, 200, 30)
+    assert calls == [1]  # a block this large takes the compiled pass
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    without = bvh_numbers.parse_block(data, 200, 30)
+    assert calls == [1] and np.array_equal(bits(with_numba), bits(without))
+    assert np.array_equal(bits(without.ravel()), bits([float(t) for t in data.split()]))
 
 
 # -- through loads -----------------------------------------------------------------------------
@@ -157,6 +211,17 @@ def test_forward_kinematics_is_the_reference_loop_bit_for_bit():
     pos, glob = forward_kinematics(parents, R, t, return_rotations=True)
     ref_pos, ref_glob = forward_kinematics_reference(parents, R, t, return_rotations=True)
     assert np.array_equal(pos, ref_pos) and np.array_equal(glob, ref_glob)
+
+
+def test_compiled_forward_kinematics_is_the_numpy_one_bit_for_bit():
+    rng = np.random.default_rng(5)
+    parents = np.array([-1, 0, 1, 1, 3, -1, 5, 6, 0, 8])  # two roots, branches, a joint after a deep one
+    n = 700
+    local = np.empty((3, 4, parents.size, n))
+    local[:, :3] = euler_to_matrix(rng.uniform(-180, 180, (parents.size, n, 3)), "YXZ").transpose(2, 3, 0, 1)
+    local[:, 3] = rng.normal(0, 10, (3, parents.size, n))
+    got = _kernels().fk_columns_compiled(parents, local)
+    assert np.array_equal(bits(got), bits(fk_columns_numpy(parents, local)))
 
 
 def test_bvh_positions_are_the_reference_loop_bit_for_bit():

@@ -1,0 +1,36 @@
+"""The one helper behind every compiled kernel (mocapbench.compiled)."""
+
+import sys
+
+import pytest
+
+from mocapbench import compiled
+from mocapbench.datasets import bvh_numbers
+
+
+@pytest.mark.parametrize("value", ["0", "false", "OFF", " no "])
+def test_mocapbench_numba_0_turns_the_kernels_off(monkeypatch, value):
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", value)
+    assert not compiled.enabled() and compiled.load(bvh_numbers.KERNELS) is None
+    # and the readers fall back to numpy, with the same values
+    data = ("\n".join(" ".join(["1.25"] * 64) for _ in range(80))).encode()
+    assert 80 * 64 >= compiled.MIN_WORK
+    assert bvh_numbers.parse_block(data, 80, 64).tolist() == [[1.25] * 64] * 80
+
+
+def test_kernels_are_on_by_default(monkeypatch):
+    monkeypatch.delenv("MOCAPBENCH_NUMBA", raising=False)
+    assert compiled.enabled()
+
+
+def test_a_missing_numba_gives_no_kernels_and_other_import_errors_surface(monkeypatch, tmp_path):
+    monkeypatch.setattr(compiled, "_ABSENT", set())
+    (tmp_path / "needs_numba_kernels.py").write_text("import numba.no_such_module\n")
+    (tmp_path / "broken_kernels.py").write_text("import no_such_package_at_all\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert compiled.load("needs_numba_kernels") is None
+    assert "needs_numba_kernels" in compiled._ABSENT  # not tried again
+    with pytest.raises(ImportError):
+        compiled.load("broken_kernels")
+    for name in ("needs_numba_kernels", "broken_kernels"):
+        sys.modules.pop(name, None)
