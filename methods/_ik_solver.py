@@ -31,13 +31,17 @@ temporal coupling lives in ``methods/ik.py`` (an exact banded solve over time pe
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import numpy as np
 
+from mocapbench.compiled import MIN_WORK, load
+
 from ._rotations import kabsch, log_so3, rotation_between
 
+KERNELS = "mocapbench.methods._ik_kernels"  # the compiled fit (numba), loaded on first use
 CHUNK = 1024  # frames per batch on a body-sized skeleton: keeps the working arrays in cache
 CHUNK_VALUES = 1024 * 32  # frames x solvable joints per batch (fewer frames on huge skeletons)
 SMALL_SCATTER = 48  # destinations up to which a sum over joints is a loop of slice additions
@@ -220,6 +224,11 @@ class Topology:
     def n_joints(self) -> int:
         return len(self.parents)
 
+    @functools.cached_property
+    def kernel_tables(self) -> tuple:
+        """The index tables of the compiled fit (:func:`mocapbench.methods._ik_kernels.kernel_tables`)."""
+        return load(KERNELS).kernel_tables(self)
+
     @property
     def chunk(self) -> int:
         """Frames per batch of ``fit_frames``: ``CHUNK``, fewer on a skeleton so large that
@@ -337,6 +346,18 @@ def solve_step(pos, weights, residual, diag, extra, topo: Topology) -> np.ndarra
     """The damped Gauss-Newton step: ``w`` (3, S, T) solving ``(J^T diag(a) J + diag I) w =
     extra - J^T diag(a) r`` exactly, in O(J) per frame (module docstring).
 
+    Batches of at least :data:`mocapbench.compiled.MIN_WORK` joint-frames take the compiled
+    kernel of :mod:`mocapbench.methods._ik_kernels` (the same recursion frame by frame),
+    others :func:`solve_step_numpy`."""
+    kernels = load(KERNELS) if pos.shape[1] * pos.shape[-1] >= MIN_WORK else None
+    if kernels is not None:
+        return kernels.solve_step_compiled(pos, weights, residual, diag, extra, topo)
+    return solve_step_numpy(pos, weights, residual, diag, extra, topo)
+
+
+def solve_step_numpy(pos, weights, residual, diag, extra, topo: Topology) -> np.ndarray:
+    """:func:`solve_step` in numpy, all frames of a batch in each operation.
+
     pos, residual: (3, J, T) positions and residuals ``x - y``; weights: (J, T) (the root's
     is ignored); diag: (T,) damping of every joint; extra: (3, S, T) or None. Bodies are
     eliminated deepest first (each subtree's optimal cost is a quadratic in its parent's
@@ -448,10 +469,19 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     call returned (to warm-start a sequence of fits), or None.
     Returns ``(local (T, J, 3, 3), damping (T,))``, and with ``with_positions`` the positions
     of the result (T, J, 3) as :func:`forward_kinematics` gives them as a third item.
+
+    Fits of at least :data:`mocapbench.compiled.MIN_WORK` joint-frames run in the compiled
+    kernel of :mod:`mocapbench.methods._ik_kernels` (the same iteration, frame by frame),
+    others in numpy batches of :attr:`Topology.chunk` frames.
     """
-    out = np.array(local, dtype=np.float64, copy=True)
+    out = np.array(local, dtype=np.float64, copy=True, order="C")
     t = out.shape[0]
     mu = np.full(t, MIN_DAMPING) if damping is None else np.array(damping, dtype=np.float64, copy=True)
+    kernels = load(KERNELS) if t * topo.n_joints >= MIN_WORK else None
+    if kernels is not None:
+        positions = kernels.fit_frames_compiled(out, targets, weights, topo, iterations, prior, alpha, rtol, mu,
+                                                MIN_DAMPING, FIT_ATOL)
+        return (out, mu, positions) if with_positions else (out, mu)
     positions = np.empty(out.shape[:2] + (3,)) if with_positions else None
     chunk = topo.chunk
     for start in range(0, t, chunk):

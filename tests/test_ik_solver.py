@@ -1,5 +1,6 @@
-"""The IK solver's Gauss-Newton step (tree recursion) against dense references, and its
-resource use on deep skeletons (linear in the number of joints)."""
+"""The IK solver's Gauss-Newton step (tree recursion) against dense references, the compiled
+fit (methods/_ik_kernels.py) against the numpy one, and its resource use on deep skeletons
+(linear in the number of joints)."""
 
 import subprocess
 import sys
@@ -9,6 +10,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from mocapbench import compiled
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.datasets.synthetic import SyntheticDataset
 from mocapbench.methods import _ik_solver as solver
@@ -41,13 +43,37 @@ SKELETONS = {
 }
 
 
+@pytest.fixture(params=["numpy", "compiled"])
+def path(request, monkeypatch):
+    """Runs a test on the numpy solver and on the compiled one (whatever the size of the work)."""
+    if request.param == "numpy":
+        monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    else:
+        if compiled.load(solver.KERNELS) is None:
+            pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+        monkeypatch.setattr(solver, "MIN_WORK", 0)
+    return request.param
+
+
+def warm_kernels():
+    """Compiles (or loads) the kernels outside a measurement of time or memory."""
+    topo = solver.Topology.of(toy_skeleton())
+    local = np.broadcast_to(np.eye(3), (2, topo.n_joints, 3, 3))
+    kernels = compiled.load(solver.KERNELS)
+    if kernels is not None:
+        kernels.fit_frames_compiled(local.copy(), np.zeros((2, topo.n_joints, 3)), np.ones((2, topo.n_joints)),
+                                    topo, 1, local, 1e-3, 1e-6, np.ones(2), 1e-5, 1e-10)
+        kernels.solve_step_compiled(np.zeros((3, topo.n_joints, 2)), np.ones((topo.n_joints, 2)),
+                                    np.zeros((3, topo.n_joints, 2)), np.ones(2), None, topo)
+
+
 def _soa(pos, w, res):
     return (np.ascontiguousarray(pos.transpose(2, 1, 0)), np.ascontiguousarray(w.T),
             np.ascontiguousarray(res.transpose(2, 1, 0)))
 
 
 @pytest.mark.parametrize("name", list(SKELETONS))
-def test_solve_step_equals_the_dense_damped_gauss_newton_solve(name):
+def test_solve_step_equals_the_dense_damped_gauss_newton_solve(name, path):
     """``(J^T a J + d I) w = e - J^T a r`` with J a central-difference Jacobian of the solver's
     own rotation update, solved densely, equals the tree recursion's step."""
     skeleton = SKELETONS[name]
@@ -116,6 +142,44 @@ def test_topology_tables_of_a_branching_tree():
     assert solver.Topology.of(chain_skeleton(2000)).chunk == solver.CHUNK_VALUES // 2000
 
 
+@pytest.mark.parametrize("name", ["synthetic21", "tree15", "random60"])
+def test_the_compiled_step_and_fit_are_the_numpy_ones(name, monkeypatch):
+    """The same arithmetic in the same order: equal to rounding (bit for bit where the two
+    machines' sin, cos and atan2 agree), on a body, a random tree and one whose levels have
+    more parents than the numpy code sums by slices (its other summation route); with and
+    without a prior, frames leaving the fit at different steps."""
+    kernels = compiled.load(solver.KERNELS)
+    if kernels is None:
+        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+    skeleton = random_tree(60, 9) if name == "random60" else SKELETONS[name]
+    topo = solver.Topology.of(skeleton)
+    rng = np.random.default_rng(11)
+    t, n = 50, skeleton.n_joints
+    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.4)
+    glob, pos = solver.forward_kinematics(local, topo)
+    w = rng.uniform(size=(t, n))
+    res = rng.normal(0, 0.05, pos.shape)
+    diag, extra = rng.uniform(1e-4, 1e-1, t), rng.normal(size=(3, len(topo.solvable), t))
+    for ex in (extra, None):
+        a = solver.solve_step_numpy(*_soa(pos, w, res), diag, ex, topo)
+        b = kernels.solve_step_compiled(*_soa(pos, w, res), diag, ex, topo)
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max())
+    target = pos + rng.normal(0, 0.03, pos.shape)
+    start = solver.analytic_init(target, np.ones((t, n)), topo)
+    prior = exp_so3(rng.normal(size=(t, n, 3)) * 0.05) @ local
+    turn = rng.normal(size=(5, n, 3))
+    prior[:5] = local[:5] @ exp_so3(2.9 * turn / np.linalg.norm(turn, axis=-1, keepdims=True))  # log near pi
+    for kwargs in ({}, {"prior": prior, "alpha": 1e-3}):
+        monkeypatch.setattr(solver, "MIN_WORK", 0)
+        got = solver.fit_frames(start, target, w, topo, iterations=6, with_positions=True, **kwargs)
+        monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+        ref = solver.fit_frames(start, target, w, topo, iterations=6, with_positions=True, **kwargs)
+        monkeypatch.delenv("MOCAPBENCH_NUMBA")
+        for g, r in zip(got, ref):
+            np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-12)
+        assert len(set(ref[1].round(12))) > 1  # the frames' damping differ: they left at different steps
+
+
 def test_fit_frames_does_not_depend_on_the_chunk_size(monkeypatch):
     skeleton = SKELETONS["synthetic21"]
     topo = solver.Topology.of(skeleton)
@@ -152,6 +216,7 @@ def test_a_1000_joint_chain_steps_in_linear_memory_and_time():
     sk = chain_skeleton(1000)
     rng = np.random.default_rng(0)
     t = 16
+    warm_kernels()
     (topo, step), peak, cpu = _peak_and_cpu(lambda: _chain_step(sk, rng, t))
     assert step.shape == (3, 999, t)  # the last joint is a leaf and np.all(np.isfinite(step))
     assert peak < 40e6, f"peak {peak / 1e6:.0f} MB"
@@ -176,6 +241,7 @@ def test_the_150_joint_chain_of_the_hardening_report_solves_in_bounded_memory_an
     pose = np.repeat(exp_so3(rng.normal(size=(1, 150, 3)) * 0.1), 3, axis=0)  # held still
     truth = solver.forward_kinematics(pose, topo)[1]
     noisy = truth + rng.normal(0, 0.002, truth.shape)
+    warm_kernels()
     (rot, pos), peak, cpu = _peak_and_cpu(lambda: solve_ik(noisy, np.ones((3, 150), bool), sk))
     lengths = np.linalg.norm(pos[:, 1:] - pos[:, :-1], axis=-1)
     np.testing.assert_allclose(lengths, 0.05, atol=1e-12)
@@ -219,7 +285,7 @@ def test_denoise_of_the_150_joint_chain_file_runs_in_2_gb_of_address_space(tmp_p
     assert result.skeleton.n_joints == 150 and result.n_frames == 3
 
 
-def test_a_frame_the_start_already_fits_leaves_after_one_step():
+def test_a_frame_the_start_already_fits_leaves_after_one_step(path):
     """Targets the skeleton reaches exactly, far from the origin so that rounding leaves a
     residual of about 1e-15 m: each such frame leaves after its first step (its damping rose
     once, from the floor), the frames that need the steps take them, and the fit is exact."""
