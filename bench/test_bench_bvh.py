@@ -15,15 +15,19 @@ What each peer does for "world positions":
 * bvh: parses only (``Bvh(text)`` and the frames as a float array); no kinematics.
 
 ``test_motion_text_to_floats`` times the number conversion alone by several exact routes: ours
-(``datasets.bvh_numbers.parse_block``, which ``bvh.loads`` takes), numpy's ``loadtxt`` (the exact
-slow path it falls back to), ``fromstring``, ``split`` + array; ``test_ratios`` prints each
-route's rate over ours. ``test_shared_clips`` has a ``slow-path`` case: the same loader with the
-vectorised reader switched off, so the two are compared in one run. ``test_save`` times
+(``datasets.bvh_numbers.parse_block``, which ``bvh.loads`` takes: the compiled pass of
+``datasets/_kernels.py`` where numba loads), the vectorised numpy reader it replaces there
+(``numpy-passes``), numpy's ``loadtxt`` (the exact slow path both fall back to), ``fromstring``,
+``split`` + array; ``test_ratios`` prints each route's rate over ours. ``test_shared_clips`` has
+a ``numpy`` case (the same loader with the compiled kernels off, ``MOCAPBENCH_NUMBA=0``) and a
+``slow-path`` case (the vectorised reader switched off too), so all three are compared in one
+run. ``test_save`` times
 ``bvh.dumps`` + writing on the shared clips against one ``%`` per value (the text is the same).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import types
 import warnings
@@ -144,6 +148,19 @@ def bvh_parse_only(path):
     return np.array(mocap.frames, dtype=np.float64)
 
 
+def numpy_positions(path):
+    """Ours with the compiled kernels off (``MOCAPBENCH_NUMBA=0``): the numpy reader and FK."""
+    before = os.environ.get("MOCAPBENCH_NUMBA")
+    os.environ["MOCAPBENCH_NUMBA"] = "0"
+    try:
+        return ours.load(path).positions()
+    finally:
+        if before is None:
+            del os.environ["MOCAPBENCH_NUMBA"]
+        else:
+            os.environ["MOCAPBENCH_NUMBA"] = before
+
+
 def slow_path_positions(path):
     """Ours with the vectorised MOTION reader switched off: loadtxt, as before it."""
     fast = ours.parse_block
@@ -154,7 +171,7 @@ def slow_path_positions(path):
         ours.parse_block = fast
 
 
-IMPLS = {"ours": ours_positions, "slow-path": slow_path_positions, "bvhio": bvhio_positions,
+IMPLS = {"ours": ours_positions, "numpy": numpy_positions, "slow-path": slow_path_positions, "bvhio": bvhio_positions,
          "bvhtoolbox": bvhtoolbox_positions, "bvh": bvh_parse_only}
 
 
@@ -176,7 +193,7 @@ def _run(benchmark, impl, files, case, rounds, warm):
 
 # -- shared clips ---------------------------------------------------------------------
 @pytest.mark.parametrize("impl, subset, rounds", [
-    ("ours", "all", 15), ("slow-path", "all", 7), ("bvh", "all", 3), ("bvhio", "all", 2),
+    ("ours", "all", 15), ("numpy", "all", 15), ("slow-path", "all", 7), ("bvh", "all", 3), ("bvhio", "all", 2),
     # bvhtoolbox is slow: it gets the two shortest clips, measured against ours on the same.
     ("ours", "short", 15), ("bvhtoolbox", "short", 1)])
 def test_shared_clips(benchmark, shared_files, tiny_file, impl, subset, rounds):
@@ -207,14 +224,18 @@ def _fromstring(block):
         return np.fromstring(block, dtype=np.float64, sep=" ")
 
 
-def _vectorised(block):
-    lines = [ln for ln in block.split("\n") if ln.strip()]
-    return bvh_numbers.parse_block(block.encode("ascii"), len(lines), len(lines[0].split()))
+def _block_reader(read):
+    def run(block):
+        lines = [ln for ln in block.split("\n") if ln.strip()]
+        return read(block.encode("ascii"), len(lines), len(lines[0].split()))
+    return run
 
 
-#: Routes from the MOTION text to floats, all exact; "ours" is the one ``bvh.loads`` takes.
+#: Routes from the MOTION text to floats, all exact; "ours" is the one ``bvh.loads`` takes
+#: (the compiled pass where numba loads), "numpy-passes" the vectorised numpy reader.
 MOTION_ROUTES = {
-    "ours": _vectorised,
+    "ours": _block_reader(bvh_numbers.parse_block),
+    "numpy-passes": _block_reader(bvh_numbers.parse_block_numpy),
     "loadtxt": lambda block: np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2),
     "fromstring": _fromstring,
     "split-array": lambda block: np.array(block.split(), dtype=np.float64),
