@@ -177,7 +177,25 @@ def test_the_compiled_step_and_fit_are_the_numpy_ones(name, monkeypatch):
         monkeypatch.delenv("MOCAPBENCH_NUMBA")
         for g, r in zip(got, ref):
             np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-12)
+            if _same_transcendentals():  # then the same operations give the same bits
+                np.testing.assert_array_equal(g, r)
         assert len(set(ref[1].round(12))) > 1  # the frames' damping differ: they left at different steps
+
+
+def _same_transcendentals() -> bool:
+    """Whether numba's sin, cos and atan2 give numpy's bits here (numpy may use its own SIMD
+    versions on some processors)."""
+    numba = pytest.importorskip("numba")
+
+    @numba.njit
+    def probe(x):
+        out = np.empty((3, x.size))
+        for i in range(x.size):
+            out[0, i], out[1, i], out[2, i] = np.sin(x[i]), np.cos(x[i]), np.arctan2(x[i], 1.3)
+        return out
+
+    x = np.random.default_rng(0).uniform(-4.0, 4.0, 10_000)
+    return np.array_equal(probe(x), np.stack([np.sin(x), np.cos(x), np.arctan2(x, 1.3)]))
 
 
 def test_fit_frames_does_not_depend_on_the_chunk_size(monkeypatch):

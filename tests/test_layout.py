@@ -164,7 +164,7 @@ def test_cited_bench_files_exist():
 LAYERS = ("base", "datasets", "noise+metrics", "methods", "pipeline", "apps", "cli", "testing")
 BASE = {"mocapbench", "mocapbench.errors", "mocapbench._optional", "mocapbench.io", "mocapbench.arrays",
         "mocapbench.config", "mocapbench.registry", "mocapbench.validation", "mocapbench.hints",
-        "mocapbench.executors", "mocapbench.datafetch"}
+        "mocapbench.executors", "mocapbench.datafetch", "mocapbench.compiled"}
 PIPELINE = {"mocapbench.tuning", "mocapbench.methods.conformance", "mocapbench.fitstate", "mocapbench.evaluation",
             "mocapbench.missing", "mocapbench.retarget", "mocapbench.diagnostics"}
 

@@ -312,3 +312,21 @@ def test_render_draws_an_earlier_runs_table_and_figures_without_computing(tmp_pa
     assert main(render) == 2 and "exists; pass --force" in capsys.readouterr().err  # never overwrites
     assert main(render[:-1] + [str(tmp_path / "nope.jsonl"), "--force"]) == 2
     assert "nope.jsonl" in capsys.readouterr().err
+
+
+def test_the_classical_config_is_the_committed_leaderboard_without_its_learned_rows():
+    """bench/leaderboard_classical.toml (the speed goal's run) keeps every setting of
+    bench/leaderboard.toml and every method that is not trained."""
+    from pathlib import Path
+
+    from mocapbench.methods import METHODS
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    full, classical = Config.from_toml(bench / "leaderboard.toml"), Config.from_toml(bench / "leaderboard_classical.toml")
+    trained = [n for n in full.method_names() if any(METHODS.meta(s).get("trainable") for s in n.split("+"))]
+    assert trained and classical.method_names() == [n for n in full.method_names() if n not in trained]
+    assert classical.test_conditions() == full.test_conditions()
+    assert classical.oracle_conditions() == full.oracle_conditions()
+    same = ("seeds", "datasets", "protocols", "cross_methods", "budget", "reference", "training_noise", "limit")
+    assert [getattr(classical, k) for k in same] == [getattr(full, k) for k in same]
+    assert not classical.params

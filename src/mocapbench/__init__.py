@@ -32,7 +32,8 @@ The layers, bottom first; a module imports only from its own layer or those belo
 (``tests/test_layout.py`` checks it):
 
 1. base: ``errors``, ``io`` (atomic writes), ``arrays``, ``config``, ``registry``,
-   ``validation``, ``hints``, ``executors``, ``datafetch``;
+   ``validation``, ``hints``, ``executors``, ``datafetch``, ``compiled`` (loads the numba
+   kernels of the layers above);
 2. ``mocapbench.datasets``;
 3. ``mocapbench.noise`` and ``mocapbench.metrics``;
 4. ``mocapbench.methods``;
