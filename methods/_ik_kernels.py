@@ -380,19 +380,6 @@ def _fit(local, targets, weights, prior, has_prior, alpha, iterations, rtol, mu,
         positions[t] = pos
 
 
-def kernel_tables(topo):
-    """The index tables of the compiled step, from a :class:`~mocapbench.methods._ik_solver.Topology`."""
-    slot = np.full(topo.n_joints, -1, dtype=np.int64)
-    slot[topo.solvable] = np.arange(len(topo.solvable))
-    parents_s = topo.parents[topo.solvable]
-    parent_slot = np.where(parents_s >= 0, slot[np.maximum(parents_s, 0)], -1).astype(np.int64)
-    levels = [np.asarray(lv.joints, dtype=np.int64) for lv in topo.body_levels]
-    level_slots = np.concatenate(levels) if levels else np.zeros(0, dtype=np.int64)
-    level_starts = np.cumsum([0] + [lv.size for lv in levels]).astype(np.int64)
-    return (np.asarray(topo.points, dtype=np.int64), np.asarray(topo.to_bodies.index, dtype=np.int64),
-            np.asarray(topo.solvable, dtype=np.int64), parent_slot, level_slots, level_starts, int(topo.root_slot))
-
-
 def solve_step_compiled(pos, weights, residual, diag, extra, topo) -> np.ndarray:
     """``solve_step`` (frames-last arrays, as it takes them) by the compiled kernel."""
     n_t = pos.shape[-1]

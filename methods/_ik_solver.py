@@ -226,8 +226,20 @@ class Topology:
 
     @functools.cached_property
     def kernel_tables(self) -> tuple:
-        """The index tables of the compiled fit (:func:`mocapbench.methods._ik_kernels.kernel_tables`)."""
-        return load(KERNELS).kernel_tables(self)
+        """The index tables of the compiled fit (:mod:`mocapbench.methods._ik_kernels`): the
+        non-root joints grouped by body and each one's body, the solvable joints and each
+        one's parent body (-1 for the root), the non-root bodies by depth (deepest first)
+        with each level's start, and the root's body."""
+        slot = np.full(self.n_joints, -1, dtype=np.int64)
+        slot[self.solvable] = np.arange(len(self.solvable))
+        parents_s = self.parents[self.solvable]
+        parent_slot = np.where(parents_s >= 0, slot[np.maximum(parents_s, 0)], -1).astype(np.int64)
+        levels = [np.asarray(lv.joints, dtype=np.int64) for lv in self.body_levels]
+        level_slots = np.concatenate(levels) if levels else np.zeros(0, dtype=np.int64)
+        level_starts = np.cumsum([0] + [lv.size for lv in levels]).astype(np.int64)
+        return (np.asarray(self.points, dtype=np.int64), np.asarray(self.to_bodies.index, dtype=np.int64),
+                np.asarray(self.solvable, dtype=np.int64), parent_slot, level_slots, level_starts,
+                int(self.root_slot))
 
     @property
     def chunk(self) -> int:
