@@ -65,32 +65,37 @@ def _parse(buf, n_frames, n_channels, out, odd, pow10):
                 neg = c == 45
                 i += 1
             x = 0
-            sig = 0  # significant digits taken into x
+            sig = 0  # significant digits taken into x (from its first non-zero digit)
             digits = 0  # mantissa digits seen
-            frac = 0  # digits after the dot that went into x, or were dropped zeros
+            frac = 0  # digits after the dot taken into x (leading zeros included)
             dropped = 0  # significant digits beyond 15 (the token goes to float())
-            seen_dot = False
-            while i < n:
-                c = buf[i]
-                if 48 <= c <= 57:
-                    digits += 1
-                    d = c - 48
-                    if sig == 0 and d == 0:
-                        if seen_dot:
-                            frac += 1
-                    elif sig < 15:
-                        x = x * 10 + d
+            while i < n:  # the integer part
+                d = np.int64(buf[i]) - 48
+                if d < 0 or d > 9:
+                    break
+                digits += 1
+                if sig < 15:
+                    x = x * 10 + d
+                    if x != 0:
                         sig += 1
-                        if seen_dot:
-                            frac += 1
+                else:
+                    dropped += 1
+                i += 1
+            if i < n and buf[i] == 46:  # the dot, then the fraction
+                i += 1
+                while i < n:
+                    d = np.int64(buf[i]) - 48
+                    if d < 0 or d > 9:
+                        break
+                    digits += 1
+                    if sig < 15:
+                        x = x * 10 + d
+                        frac += 1
+                        if x != 0:
+                            sig += 1
                     else:
                         dropped += 1
                     i += 1
-                elif c == 46 and not seen_dot:
-                    seen_dot = True
-                    i += 1
-                else:
-                    break
             if digits == 0:
                 return -1
             exp = 0
