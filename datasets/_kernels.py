@@ -81,7 +81,7 @@ def _parse(buf, n_frames, n_channels, out, odd, pow10):
                 else:
                     dropped += 1
                 i += 1
-            if i < n and buf[i] == 46:  # the dot, then the fraction
+            if i < n and buf[i] == 46:  # the dot, then the fraction: the same loop, counting its digits
                 i += 1
                 while i < n:
                     d = np.int64(buf[i]) - 48
