@@ -5,7 +5,8 @@ the training clips, corrupts them on the fly with the shared noise generator (it
 ``batch`` call when it has one: rotation and mirroring augmentation reach clean and noisy
 alike, so ``sample.clean`` is the target), and takes one Adam step on the loss of eq. 4:
 squared error summed over the 3J coordinates, averaged over frames, back-propagated
-through time. The learning rate is ``lr * lr_decay ** (iteration // lr_step)``, computed
+through time (``loss="log"``: the mean over windows of the log of each window's eq. 4,
+:func:`estimate_loss`). The learning rate is ``lr * lr_decay ** (iteration // lr_step)``, computed
 from the iteration count so that a resumed run follows the same schedule.
 
 Every window starts from a zero hidden state, while ``denoise`` runs a whole clip, hundreds
@@ -72,6 +73,7 @@ class TrainConfig:
     stateful: bool = False
     h0_std: float = 0.0
     vel_weight: float = 0.0
+    loss: str = "eq4"
 
     def lr_at(self, iteration: int) -> float:
         return self.lr * self.lr_decay ** (iteration // self.lr_step)
@@ -292,6 +294,30 @@ def eq4_loss(estimate: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
     return (estimate - clean).pow(2).sum(dim=(-2, -1)).mean()
 
 
+#: m^2 (eq. 4 of one frame, summed over its coordinates) added to each window's error before
+#: the log of ``loss="log"``, so that a window with almost nothing to rebuild does not take
+#: an unbounded weight; about a tenth of a window's error under ``paper`` noise
+LOG_FLOOR = 1e-3
+
+
+def estimate_loss(estimate: torch.Tensor, clean: torch.Tensor, kind: str = "eq4") -> torch.Tensor:
+    """The training loss of a batch of windows (B, T, J, 3): ``eq4`` (:func:`eq4_loss`), or
+    ``log``, the mean over windows of ``log(eq4(window) + LOG_FLOOR)``.
+
+    Why ``log``: its gradient is each window's eq. 4 gradient divided by that window's error,
+    so every window weighs by its relative error, not its absolute one. With a training noise
+    that mixes severities, eq. 4 is dominated by the severe windows (errors a hundred times
+    those of mild ones), and a network trained on it may trade a small loss on mild noise
+    for a gain on severe noise; under ``log`` halving a mild window's error is worth as much
+    as halving a severe one's."""
+    if kind == "eq4":
+        return eq4_loss(estimate, clean)
+    if kind == "log":
+        per_window = (estimate - clean).pow(2).sum(dim=(-2, -1)).mean(dim=1)
+        return torch.log(per_window + LOG_FLOOR).mean()
+    raise MocapbenchError(f"unknown training loss {kind!r}")
+
+
 def _tensors(sample: NoisySample, device, corrupt_tol: float):
     labels = corruption_labels(sample.clean, sample.noisy, sample.mask, corrupt_tol)
     as32 = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)  # noqa: E731
@@ -306,15 +332,15 @@ def velocity_loss(estimate: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
 
 
 def loss_of(net, clean, noisy, mask, labels, bce_weight: float, h0: Optional[torch.Tensor] = None,
-            vel_weight: float = 0.0):
+            vel_weight: float = 0.0, loss_kind: str = "eq4"):
     """(loss, final hidden state) of one batch of windows started from hidden state ``h0``:
-    eq. 4, plus ``vel_weight`` times :func:`velocity_loss`, plus the gate's BCE. A network
+    eq. 4 (or its per-window log, :func:`estimate_loss`), plus ``vel_weight`` times :func:`velocity_loss`, plus the gate's BCE. A network
     whose estimate covers only the last frames of its windows (the causal SmoothNet: the
     last one) is scored on those frames."""
     estimate, logits, h = net(noisy, mask, h0)
     if estimate.shape[1] != clean.shape[1]:  # a network that estimates its window's last frames only
         clean = clean[:, clean.shape[1] - estimate.shape[1]:]
-    loss = eq4_loss(estimate, clean)
+    loss = estimate_loss(estimate, clean, loss_kind)
     if vel_weight:
         loss = loss + vel_weight * velocity_loss(estimate, clean)
     if logits is not None and bool(mask.any()):
@@ -421,7 +447,7 @@ def train_loop(net, optimizer, cfg: TrainConfig, sampler: WindowSampler, noise, 
                 h0 = initial_state(net, cfg.batch, state.hidden, fresh, cfg.h0_std, rng, device)
                 with amp.autocast():
                     loss, h = loss_of(net, *_tensors(sample, device, cfg.corrupt_tol), cfg.bce_weight, h0,
-                                      cfg.vel_weight)
+                                      cfg.vel_weight, cfg.loss)
                 if cfg.stateful:
                     state.hidden = h.detach().float()
                 optimizer.zero_grad(set_to_none=True)

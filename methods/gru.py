@@ -82,10 +82,13 @@ PAPER_ITERATIONS = 60_000  # the thesis's training budget
 ARCHITECTURE = ("layers", "hidden", "bidirectional", "gated", "mask_input")
 # Parameters added after the first checkpoints: at these values they enter no hash, so
 # checkpoints trained before they existed keep their hashes (and can be resumed).
-LATER = {"stateful": False, "h0_std": 0.0, "vel_weight": 0.0, "precision": "auto"}
+LATER = {"stateful": False, "h0_std": 0.0, "vel_weight": 0.0, "precision": "auto", "loss": "eq4"}
 #: training precisions: ``auto`` is mixed precision on CUDA, float32 on the CPU
 #: (:func:`mocapbench.methods._gru_train.resolve_precision`)
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+#: training losses (:func:`mocapbench.methods._gru_train.estimate_loss`): ``eq4`` is the
+#: thesis's; ``log`` is the mean over windows of the log of each window's eq. 4
+LOSSES = ("eq4", "log")
 # Parameters that change neither the trained weights nor their meaning.
 RUNTIME = ("val_every", "checkpoint_every", "device", "checkpoint", "progress", "threads")
 
@@ -121,7 +124,7 @@ class GRUMethod(Method):
                  corrupt_tol: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
                  val_every: int = 1_000, checkpoint_every: int = 1_000, device: str = "auto",
                  checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None,
-                 precision: str = "auto"):
+                 precision: str = "auto", loss: str = "eq4"):
         self.layers, self.hidden = layers, hidden
         self.bidirectional, self.gated, self.mask_input = bidirectional, gated, mask_input
         self.iterations, self.batch, self.lr = iterations, batch, lr
@@ -131,7 +134,7 @@ class GRUMethod(Method):
         self.std_floor, self.seed = std_floor, seed
         self.val_every, self.checkpoint_every = val_every, checkpoint_every
         self.device, self.checkpoint, self.progress = device, checkpoint, progress
-        self.threads, self.precision = threads, precision
+        self.threads, self.precision, self.loss = threads, precision, loss
 
     @property
     def causal(self) -> bool:  # type: ignore[override]
@@ -174,6 +177,8 @@ class GRUMethod(Method):
             bad.append("vel_weight")
         if self.precision not in PRECISIONS:
             bad.append(f"precision (one of {', '.join(PRECISIONS)})")
+        if self.loss not in LOSSES:
+            bad.append(f"loss (one of {', '.join(LOSSES)})")
         return bad
 
     def _refuse(self, bad: list) -> None:
@@ -361,6 +366,7 @@ class GRUMethod(Method):
             "stateful": bool(params.get("stateful", False)),
             "h0_std": params.get("h0_std", 0.0),
             "vel_weight": params.get("vel_weight", 0.0),
+            "loss": params.get("loss", "eq4"),
             "lr_step": params.get("lr_step"),
             "device": meta.get("device"),
             "device_name": meta.get("device_name"),

@@ -7,7 +7,12 @@ Registered names:
 - ``hybrid``: a bidirectional GRU, the offline detector and the offline fill (the straight
   line between a joint's trusted neighbours); offline;
 - ``hybrid-pca``: as ``hybrid``, the fill being ``pca-window``'s estimate of the clip
-  (:class:`HybridPCAMethod`); offline.
+  (:class:`HybridPCAMethod`); offline;
+- ``hybrid-pca-log``: ``hybrid-pca`` trained on the per-window log of eq. 4 (``loss="log"``,
+  :func:`mocapbench.methods._gru_train.estimate_loss`), which weighs every training window by
+  its relative error: with a training noise that mixes severities, eq. 4 is dominated by the
+  severe windows, and a network trained on it may make mild noise worse to make severe
+  noise better (``bench/checkpoints/hybrid.md`` measures both); offline.
 
 A joint is trusted at a frame when it is observed (the mask) and the shared outlier detector
 (:func:`mocapbench.methods._robust.detect_outliers`, the one the robust filters and Kalman
@@ -73,14 +78,14 @@ class HybridMethod(GRUMethod):
                  vel_weight: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
                  val_every: int = 500, checkpoint_every: int = 500, device: str = "auto",
                  checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None,
-                 precision: str = "auto"):
+                 precision: str = "auto", loss: str = "eq4"):
         self.layers, self.hidden, self.bidirectional = layers, hidden, bidirectional
         self.iterations, self.batch, self.lr = iterations, batch, lr
         self.lr_decay, self.lr_step, self.window = lr_decay, lr_step, window
         self.clip_grad, self.vel_weight, self.std_floor, self.seed = clip_grad, vel_weight, std_floor, seed
         self.val_every, self.checkpoint_every = val_every, checkpoint_every
         self.device, self.checkpoint, self.progress = device, checkpoint, progress
-        self.threads, self.precision = threads, precision
+        self.threads, self.precision, self.loss = threads, precision, loss
 
     # the GRU pipeline's options this family does not offer
     stateful = False
@@ -202,12 +207,12 @@ class HybridPCAMethod(HybridMethod):
                  vel_weight: float = 0.0, std_floor: float = 0.01, seed: Optional[int] = None,
                  val_every: int = 500, checkpoint_every: int = 500, device: str = "auto",
                  checkpoint: Optional[str] = None, progress: bool = True, threads: Optional[int] = None,
-                 precision: str = "auto"):
+                 precision: str = "auto", loss: str = "eq4"):
         super().__init__(layers, hidden, bidirectional=bidirectional, iterations=iterations, batch=batch, lr=lr,
                          lr_decay=lr_decay, lr_step=lr_step, window=window, clip_grad=clip_grad,
                          vel_weight=vel_weight, std_floor=std_floor, seed=seed, val_every=val_every,
                          checkpoint_every=checkpoint_every, device=device, checkpoint=checkpoint,
-                         progress=progress, threads=threads, precision=precision)
+                         progress=progress, threads=threads, precision=precision, loss=loss)
         self.pca_window, self.pca_hop, self.pca_components = pca_window, pca_hop, pca_components
         self.pca_scale, self.pca_ridge, self.pca_keep, self.pca_root = pca_scale, pca_ridge, pca_keep, pca_root
 
@@ -284,3 +289,4 @@ class _SubspaceEstimate:
 register_method("hybrid-causal", layers=1, hidden=256, bidirectional=False)(HybridMethod)
 register_method("hybrid", layers=1, hidden=256, bidirectional=True)(HybridMethod)
 register_method("hybrid-pca", layers=1, hidden=256, bidirectional=True)(HybridPCAMethod)
+register_method("hybrid-pca-log", layers=1, hidden=256, bidirectional=True, loss="log")(HybridPCAMethod)

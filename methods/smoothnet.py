@@ -79,7 +79,8 @@ class SmoothNetMethod(GRUMethod):
                  lr_step: int = 5_000, clip_grad: Optional[float] = 1.0, vel_weight: float = 0.0,
                  std_floor: float = 0.005, seed: Optional[int] = None, val_every: int = 2_000,
                  checkpoint_every: int = 500, device: str = "auto", checkpoint: Optional[str] = None,
-                 progress: bool = True, threads: Optional[int] = None, precision: str = "auto"):
+                 progress: bool = True, threads: Optional[int] = None, precision: str = "auto",
+                 loss: str = "eq4"):
         self.window, self.centred, self.hidden = window, centred, hidden
         self.res_hidden, self.blocks, self.dropout, self.mask_input = res_hidden, blocks, dropout, mask_input
         self.iterations, self.batch, self.lr = iterations, batch, lr
@@ -87,7 +88,7 @@ class SmoothNetMethod(GRUMethod):
         self.std_floor, self.seed = std_floor, seed
         self.val_every, self.checkpoint_every = val_every, checkpoint_every
         self.device, self.checkpoint, self.progress = device, checkpoint, progress
-        self.threads, self.precision = threads, precision
+        self.threads, self.precision, self.loss = threads, precision, loss
 
     @property
     def causal(self) -> bool:  # type: ignore[override]

@@ -125,6 +125,30 @@ def test_eq4_loss_known_answer():
     assert float(tr.eq4_loss(est, clean)) == pytest.approx((1 + 4) / 2)
 
 
+def test_log_loss_known_answer_and_relative_gradient():
+    clean = torch.zeros(2, 2, 1, 3)
+    est = clean.clone()
+    est[0, 0, 0, 0] = 1.0  # window 0: frame errors 1 and 0, eq. 4 of 0.5
+    est[1, :, 0, 1] = 3.0  # window 1: frame errors 9 and 9, eq. 4 of 9
+    f = tr.LOG_FLOOR
+    assert float(tr.estimate_loss(est, clean, "eq4")) == float(tr.eq4_loss(est, clean))
+    want = (np.log(0.5 + f) + np.log(9 + f)) / 2
+    assert float(tr.estimate_loss(est, clean, "log")) == pytest.approx(want, rel=1e-6)
+    # Each window's gradient is its eq. 4 gradient over its own error: scaling one window's
+    # deviation by c leaves the other's gradient alone and scales its own by about 1/c.
+    est.requires_grad_(True)
+    tr.estimate_loss(est, clean, "log").backward()
+    g = est.grad.clone()
+    assert float(g[0, 0, 0, 0]) == pytest.approx(2 * 1.0 / (2 * 2 * (0.5 + f)), rel=1e-6)
+    assert float(g[1, 0, 0, 1]) == pytest.approx(2 * 3.0 / (2 * 2 * (9 + f)), rel=1e-6)
+    scaled = (est.detach() * torch.tensor([10.0, 1.0]).view(2, 1, 1, 1)).requires_grad_(True)
+    tr.estimate_loss(scaled, clean, "log").backward()
+    assert torch.allclose(scaled.grad[1], g[1])
+    assert float(scaled.grad[0, 0, 0, 0]) == pytest.approx(2 * 10.0 / (2 * 2 * (50 + f)), rel=1e-6)
+    with pytest.raises(MocapbenchError, match="unknown training loss"):
+        tr.estimate_loss(est, clean, "l1")
+
+
 def test_velocity_loss_known_answer():
     clean = torch.zeros(1, 3, 1, 3)
     est = clean.clone()
@@ -262,8 +286,8 @@ def test_stateful_and_h0_noise_runs_resume_exactly(tmp_path, extra):
 
 def test_new_parameters_keep_old_hashes_at_their_defaults():
     default = tiny().identity(TRAIN, VAL)
-    assert not {"stateful", "h0_std", "vel_weight"} & set(default["training"])
-    for extra in ({"stateful": True}, {"h0_std": 0.1}, {"vel_weight": 0.5}):
+    assert not {"stateful", "h0_std", "vel_weight", "loss"} & set(default["training"])
+    for extra in ({"stateful": True}, {"h0_std": 0.1}, {"vel_weight": 0.5}, {"loss": "log"}):
         ident = tiny(**extra).identity(TRAIN, VAL)
         assert ident["resume_hash"] != default["resume_hash"] and ident["training"].items() >= extra.items()
     with pytest.raises(InputError, match="bidirectional GRU cannot be trained statefully"):
@@ -657,7 +681,8 @@ def test_trains_and_serves_on_real_data(data_root, tmp_path):
 
 @pytest.mark.parametrize("name", ["gru-1x512", "smoothnet-causal-32", "hybrid-causal"])
 @pytest.mark.parametrize("param, value", [("lr", 0.0), ("threads", 0), ("iterations", -1), ("batch", True),
-                                          ("vel_weight", -1.0), ("window", 0), ("clip_grad", 0.0)])
+                                          ("vel_weight", -1.0), ("window", 0), ("clip_grad", 0.0),
+                                          ("loss", "l1")])
 def test_every_learned_family_refuses_the_shared_bad_training_values(name, param, value):
     with pytest.raises(InputError, match=r"bad value for [^(]*" + param.split("_")[0]):
         create_method(name, **{param: value}).fit([])
