@@ -15,7 +15,10 @@ give ``X / 10**q`` for ``0 <= q <= 22`` or ``X * 10**-q`` where that product sta
 
 Forward kinematics (:func:`fk_columns_compiled`): the arithmetic of
 :func:`mocapbench.datasets.kinematics.fk_columns` in the same order, without numpy's
-temporaries, so the same values bit for bit (tests compare them).
+temporaries, so the same values bit for bit (tests compare them). The Euler channels'
+rotation matrices (:func:`euler_columns_compiled`) likewise: numpy's cosines and sines, then
+the products of :func:`mocapbench.datasets.kinematics.euler_entries` with its zeros and ones
+skipped as it skips them.
 
 Callers load this module through :func:`mocapbench.compiled.load` (it imports numba); where
 that gives nothing (numba missing, or ``MOCAPBENCH_NUMBA=0``) the numpy code serves.
@@ -64,38 +67,30 @@ def _parse(buf, n_frames, n_channels, out, odd, pow10):
             if c == 45 or c == 43:
                 neg = c == 45
                 i += 1
+            # The mantissa's digits, all of them into x: at most 15 (leading zeros counted)
+            # make an exact integer; a longer token goes to float() and its x, which may
+            # have wrapped around, is not used.
             x = 0
-            sig = 0  # significant digits taken into x (from its first non-zero digit)
-            digits = 0  # mantissa digits seen
-            frac = 0  # digits after the dot taken into x (leading zeros included)
-            dropped = 0  # significant digits beyond 15 (the token goes to float())
+            s0 = i
             while i < n:  # the integer part
                 d = np.int64(buf[i]) - 48
                 if d < 0 or d > 9:
                     break
-                digits += 1
-                if sig < 15:
-                    x = x * 10 + d
-                    if x != 0:
-                        sig += 1
-                else:
-                    dropped += 1
+                x = x * 10 + d
                 i += 1
-            if i < n and buf[i] == 46:  # the dot, then the fraction: the same loop, counting its digits
+            digits = i - s0
+            frac = 0  # digits after the dot
+            if i < n and buf[i] == 46:  # the dot, then the fraction: the same loop
                 i += 1
+                s1 = i
                 while i < n:
                     d = np.int64(buf[i]) - 48
                     if d < 0 or d > 9:
                         break
-                    digits += 1
-                    if sig < 15:
-                        x = x * 10 + d
-                        frac += 1
-                        if x != 0:
-                            sig += 1
-                    else:
-                        dropped += 1
+                    x = x * 10 + d
                     i += 1
+                frac = i - s1
+                digits += frac
             if digits == 0:
                 return -1
             exp = 0
@@ -123,7 +118,7 @@ def _parse(buf, n_frames, n_channels, out, odd, pow10):
                 return -1
             q = frac - exp
             value = np.nan
-            if dropped == 0 and exp_digits <= 3:
+            if digits <= 15 and exp_digits <= 3:
                 if x == 0:
                     value = 0.0
                 elif 0 <= q <= 22:
@@ -162,14 +157,117 @@ def _fk(parents, local, world):
         if p < 0:
             world[:, :, j, :] = local[:, :, j, :]
             continue
-        for a in range(3):
-            for c in range(4):
+        for a in range(3):  # no branch in the loops over frames: they vectorise
+            for c in range(3):
                 for t in range(n):
                     v = world[a, 0, p, t] * local[0, c, j, t] + world[a, 1, p, t] * local[1, c, j, t]
-                    v = v + world[a, 2, p, t] * local[2, c, j, t]
-                    if c == 3:
-                        v = v + world[a, 3, p, t]
-                    world[a, c, j, t] = v
+                    world[a, c, j, t] = v + world[a, 2, p, t] * local[2, c, j, t]
+            for t in range(n):
+                v = world[a, 0, p, t] * local[0, 3, j, t] + world[a, 1, p, t] * local[1, 3, j, t]
+                v = v + world[a, 2, p, t] * local[2, 3, j, t]
+                world[a, 3, j, t] = v + world[a, 3, p, t]
+
+
+@numba.njit(**JIT)
+def _axis_codes(i, kind, code):
+    """Rotation about axis i as ``kinematics._sparse_axis`` builds it: per entry its kind (0:
+    the constant 0, 1: the constant 1, 2: computed) and, for computed ones, its value (2: the
+    cosine, 3: the sine, 4: minus the sine)."""
+    j, k = (i + 1) % 3, (i + 2) % 3
+    for r in range(3):
+        for q in range(3):
+            kind[r, q] = 0
+            code[r, q] = 0
+    kind[i, i] = 1
+    kind[j, j], code[j, j] = 2, 2
+    kind[k, k], code[k, k] = 2, 2
+    kind[j, k], code[j, k] = 2, 4
+    kind[k, j], code[k, j] = 2, 3
+
+
+@numba.njit(**JIT)
+def _euler(c, s, axes, joints, local):
+    """``local[r, q, joints[g], :]``: the rotation ``R_axes[0] @ R_axes[1] @ ...`` of cosines
+    ``c`` and sines ``s`` (n_axes, G, n), by ``kinematics._sparse_matmul``'s arithmetic: a
+    constant 0 skips its term, a constant 1 is not multiplied, the first term of an entry is
+    taken as is and the others are added in order. The kinds do not depend on the frame, so
+    the decisions are made once per entry and every loop over frames is branch-free
+    arithmetic (it vectorises)."""
+    n_axes, groups, n = c.shape
+    mv, ov, term = np.empty((3, 3, n)), np.empty((3, 3, n)), np.empty(n)
+    mk, ok = np.empty((3, 3), dtype=np.int64), np.empty((3, 3), dtype=np.int64)
+    bk, bc = np.empty((3, 3), dtype=np.int64), np.empty((3, 3), dtype=np.int64)
+    for g in range(groups):
+        _axis_codes(axes[0], mk, bc)
+        for r in range(3):
+            for q in range(3):
+                if mk[r, q] == 2:
+                    src = c[0, g] if bc[r, q] == 2 else s[0, g]
+                    if bc[r, q] == 4:
+                        for t in range(n):
+                            mv[r, q, t] = -src[t]
+                    else:
+                        mv[r, q] = src
+        for a in range(1, n_axes):
+            _axis_codes(axes[a], bk, bc)
+            for r in range(3):
+                for q in range(3):
+                    acc = 0
+                    for p in range(3):
+                        ka, kb = mk[r, p], bk[p, q]
+                        if ka == 0 or kb == 0:
+                            continue
+                        if ka == 1 and kb == 1:  # the constant 1
+                            if acc == 0:
+                                acc = 1
+                            elif acc == 1:
+                                ov[r, q] = 2.0
+                                acc = 2
+                            else:
+                                for t in range(n):
+                                    ov[r, q, t] = ov[r, q, t] + 1.0
+                            continue
+                        src = c[a, g] if bc[p, q] == 2 else s[a, g]
+                        neg = bc[p, q] == 4
+                        if ka == 1:
+                            if neg:
+                                for t in range(n):
+                                    term[t] = -src[t]
+                            else:
+                                term[:] = src
+                        elif kb == 1:
+                            term[:] = mv[r, p]
+                        elif neg:
+                            for t in range(n):
+                                term[t] = mv[r, p, t] * -src[t]
+                        else:
+                            for t in range(n):
+                                term[t] = mv[r, p, t] * src[t]
+                        if acc == 0:
+                            ov[r, q] = term
+                        elif acc == 1:
+                            for t in range(n):
+                                ov[r, q, t] = 1.0 + term[t]
+                        else:
+                            for t in range(n):
+                                ov[r, q, t] = ov[r, q, t] + term[t]
+                        acc = 2
+                    ok[r, q] = acc
+            mv, ov = ov, mv
+            mk, ok = ok, mk
+        j = joints[g]
+        for r in range(3):
+            for q in range(3):
+                if mk[r, q] == 2:
+                    local[r, q, j] = mv[r, q]
+                else:
+                    local[r, q, j] = float(mk[r, q])
+
+
+def euler_columns_compiled(c: np.ndarray, s: np.ndarray, axes, joints, local: np.ndarray) -> None:
+    """``kinematics.euler_columns`` by the compiled kernel, in place on ``local``."""
+    _euler(np.ascontiguousarray(c), np.ascontiguousarray(s), np.asarray(axes, dtype=np.int64),
+           np.asarray(joints, dtype=np.int64), local)
 
 
 def fk_columns_compiled(parents: np.ndarray, local: np.ndarray) -> np.ndarray:

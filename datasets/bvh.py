@@ -38,7 +38,7 @@ from mocapbench import io as _io
 from mocapbench.errors import InputError
 
 from .bvh_numbers import parse_block
-from .kinematics import euler_entries, euler_to_matrix, fk_columns, frame_blocks
+from .kinematics import euler_columns, euler_to_matrix, fk_columns, frame_blocks
 
 __all__ = [
     "BVH", "BVHSkeleton", "BVHError", "load", "loads", "load_skeleton", "dumps", "save",
@@ -103,27 +103,9 @@ class BVHSkeleton:
         self._index_maps()
 
     def _index_maps(self):
-        # Column maps used to gather channel values in one fancy-indexing step per kind.
-        pj, pa, pc = [], [], []
-        groups: Dict[str, Tuple[List[int], List[List[int]]]] = {}
-        for j, chans in enumerate(self.channels):
-            start = int(self.channel_starts[j])
-            rot_cols = []
-            for n, c in enumerate(chans):
-                if c in POSITION_CHANNELS:
-                    pj.append(j)
-                    pa.append(POSITION_CHANNELS.index(c))
-                    pc.append(start + n)
-                else:
-                    rot_cols.append(start + n)
-            if rot_cols:
-                js, cols = groups.setdefault(self.rotation_orders[j], ([], []))
-                js.append(j)
-                cols.append(rot_cols)
-        self._pos_joint = np.array(pj, dtype=np.int64)
-        self._pos_axis = np.array(pa, dtype=np.int64)
-        self._pos_col = np.array(pc, dtype=np.int64)
-        self._rot_groups = [(order, np.array(js), np.array(cols)) for order, (js, cols) in groups.items()]
+        # Column maps used to gather channel values in one fancy-indexing step per kind; the
+        # same for every skeleton with these channel lists (most files of a capture share them).
+        self._pos_joint, self._pos_axis, self._pos_col, self._rot_groups = _channel_maps(tuple(self.channels))
 
     # -- structure -----------------------------------------------------------
     @property
@@ -177,6 +159,37 @@ class BVHSkeleton:
     def copy(self) -> "BVHSkeleton":
         return BVHSkeleton(list(self.names), self.parents.copy(), self.offsets.copy(),
                            list(self.channels), [(p, o.copy()) for p, o in self.end_sites])
+
+
+@functools.lru_cache(maxsize=256)
+def _channel_maps(channels: Tuple[Tuple[str, ...], ...]):
+    """(position joints, axes, columns, rotation groups (order, joints, columns)) of channel
+    lists, as read-only arrays (they are shared between skeletons)."""
+    pj, pa, pc = [], [], []
+    groups: Dict[str, Tuple[List[int], List[List[int]]]] = {}
+    start = 0
+    for j, chans in enumerate(channels):
+        rot_cols = []
+        for n, c in enumerate(chans):
+            if c in POSITION_CHANNELS:
+                pj.append(j)
+                pa.append(POSITION_CHANNELS.index(c))
+                pc.append(start + n)
+            else:
+                rot_cols.append(start + n)
+        if rot_cols:
+            js, cols = groups.setdefault(_rotation_order(chans), ([], []))
+            js.append(j)
+            cols.append(rot_cols)
+        start += len(chans)
+
+    def frozen(a):
+        a.setflags(write=False)
+        return a
+
+    return (frozen(np.array(pj, dtype=np.int64)), frozen(np.array(pa, dtype=np.int64)),
+            frozen(np.array(pc, dtype=np.int64)),
+            [(order, frozen(np.array(js)), frozen(np.array(cols))) for order, (js, cols) in groups.items()])
 
 
 @functools.lru_cache(maxsize=256)
@@ -272,11 +285,7 @@ class BVH:
             else:
                 local[:, 3] = translations[s0:s1].transpose(2, 1, 0)
             for order, js, cols in sk._rot_groups:
-                m = euler_entries(np.deg2rad(mT[cols.T, s0:s1]), order)
-                where = slice(None) if js.size == J else js
-                for r in range(3):
-                    for q in range(3):
-                        local[r, q, where] = m[r][q]
+                euler_columns(np.deg2rad(mT[cols.T, s0:s1]), order, js, local)
             if no_rot.size:
                 local[:, :3, no_rot] = np.eye(3)[:, :, None, None]
             yield s0, s1, fk_columns(sk.parents, local)
@@ -333,6 +342,19 @@ def nice_fps(frame_time: float) -> float:
 # Parsing
 # --------------------------------------------------------------------------------------
 _MOTION_RE = re.compile(r"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE)
+_MOTION_BYTES_RE = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE)
+
+
+def _find_motion(text: Union[str, bytes]):
+    """The first MOTION line's match in a file's text or bytes, or None: the regular
+    expression starts at the line of the first ``MOTION`` (found at memchr speed), since no
+    match can lie before it."""
+    word = "MOTION" if isinstance(text, str) else b"MOTION"
+    at = text.find(word)
+    if at < 0:
+        return None
+    pattern = _MOTION_RE if isinstance(text, str) else _MOTION_BYTES_RE
+    return pattern.search(text, text.rfind("\n" if isinstance(text, str) else b"\n", 0, at) + 1)
 # ASCII digits only: ``\d`` would also match other scripts' digits, which float() takes.
 _NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
 
@@ -344,15 +366,42 @@ MAX_VALUE = 1e150
 HUGE_VALUE = 1e6
 
 
-def _read_text(path) -> str:
+def _read_bytes(path) -> bytes:
     try:
-        data = Path(path).read_bytes()
+        return Path(path).read_bytes()
     except OSError as exc:
         raise BVHError(f"cannot read the file: {exc.strerror or exc}", path=str(path)) from None
+
+
+def _decode(data: bytes) -> str:
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError:  # joint names in Latin-1 occur in the wild
         return data.decode("latin-1")
+
+
+def _read_text(path) -> str:
+    return _decode(_read_bytes(path))
+
+
+def _motion_head_end(data: bytes) -> Optional[int]:
+    """The byte offset where the MOTION block's values start (after the MOTION line and the
+    next two lines that are not blank, ``Frames:`` and ``Frame Time:``), or None where the
+    file has no such lines; :func:`_parse_motion_header` checks what they hold."""
+    m = _find_motion(data)
+    if m is None:
+        return None
+    pos = data.find(b"\n", m.end()) + 1
+    found = 0
+    while pos > 0:
+        end = data.find(b"\n", pos)
+        if end < 0:
+            return None
+        found += bool(data[pos:end].strip())
+        pos = end + 1
+        if found == 2:
+            return pos
+    return None
 
 
 def _n_lines(text: str) -> int:
@@ -365,7 +414,16 @@ def load(path) -> BVH:
     if suffix != ".bvh":
         raise BVHError(f"only BVH is read, not {suffix or 'a file without suffix'}; convert it to .bvh first "
                        "(Blender, MotionBuilder and most capture software export BVH)", path=str(path))
-    return loads(_read_text(path), path=str(path))
+    # The MOTION block's values go to the parser as the file's bytes: only the header is
+    # decoded to text (a block of numbers is ASCII, and decoding it only to encode it again
+    # costs a fifth of the load).
+    data = _read_bytes(path)
+    head_end = _motion_head_end(data)
+    if head_end is not None:
+        bvh = _loads(_decode(data[:head_end]), str(path), rest=data[head_end:])
+        if bvh is not None:
+            return bvh
+    return loads(_decode(data), path=str(path))
 
 
 def load_skeleton(path) -> BVHSkeleton:
@@ -384,7 +442,7 @@ def load_skeleton(path) -> BVHSkeleton:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         text = data.decode("latin-1")
-    m = _MOTION_RE.search(text)
+    m = _find_motion(text)
     if m is None:
         raise BVHError("no MOTION section", path=str(path), line=_n_lines(text))
     return _hierarchy(text[: m.start()], str(path))
@@ -392,17 +450,26 @@ def load_skeleton(path) -> BVHSkeleton:
 
 def loads(text: str, path: str = "<string>") -> BVH:
     """Parse BVH ``text``; ``path`` is only used in error messages and kept on the result."""
-    m = _MOTION_RE.search(text)
+    return _loads(text, path)
+
+
+def _loads(text: str, path: str, rest: Optional[bytes] = None) -> Optional[BVH]:
+    """:func:`loads`; with ``rest``, ``text`` is the file up to its MOTION block and ``rest``
+    the block's bytes (None if ``text`` does not end where the header does)."""
+    m = _find_motion(text)
     if m is None:
         if not text.strip():
             raise BVHError("empty file; a BVH file starts with HIERARCHY", path=path, line=1)
         raise BVHError("no MOTION section", path=path, line=_n_lines(text))
     skeleton = _hierarchy(text[: m.start()], path)
     motion_line = text.count("\n", 0, m.start()) + 1
-    n_frames, frame_time, block, block_line = _parse_motion_header(text, m.end(), motion_line, path)
+    n_frames, frame_time, pos, block_line = _parse_motion_header(text, m.end(), motion_line, path)
+    if rest is not None and pos != len(text):
+        return None
+    block = text[pos:] if rest is None else rest
     motion = _parse_motion_block(block, block_line, skeleton.n_channels, n_frames, path)
     if motion.size and _peak(motion) > HUGE_VALUE:
-        _huge_motion(motion, block, block_line, skeleton, path)
+        _huge_motion(motion, _as_text(block), block_line, skeleton, path)
     return BVH(skeleton, motion, frame_time, path=path)
 
 
@@ -664,19 +731,28 @@ def _parse_motion_header(text: str, pos: int, motion_line: int, path: str):
         raise BVHError(f"Frame Time: {time_tok!r} is not a positive number of seconds", path=path, line=tl)
     if pos >= len(text) and not text.endswith("\n"):
         line_no -= 1  # the file ends on the Frame Time line: an empty block starts there
-    return int(frames_tok), float(time_tok), text[pos:], line_no
+    return int(frames_tok), float(time_tok), pos, line_no
 
 
-def _parse_motion_block(block: str, first_line: int, n_channels: int, n_frames: int, path: str) -> np.ndarray:
-    """(n_frames, n_channels) values; every line must hold exactly n_channels numbers."""
+def _as_text(block: Union[str, bytes]) -> str:
+    return block if isinstance(block, str) else _decode(block)
+
+
+def _parse_motion_block(block: Union[str, bytes], first_line: int, n_channels: int, n_frames: int,
+                        path: str) -> np.ndarray:
+    """(n_frames, n_channels) values of the block (its text or its bytes); every line must
+    hold exactly n_channels numbers."""
     if n_channels == 0 or not block or block.isspace():  # not block.strip(), without a copy
         if n_frames == 0 or n_channels == 0:
             return np.zeros((n_frames, n_channels))
-        _diagnose_motion(block, first_line, n_channels, n_frames, path)
-    try:
-        data = block.encode("ascii")
-    except UnicodeEncodeError:
-        data = None  # not plain numbers: the slow path below names the line
+        _diagnose_motion(_as_text(block), first_line, n_channels, n_frames, path)
+    if isinstance(block, bytes):
+        data: Optional[bytes] = block  # bytes other than a number's fail the parse: the slow path
+    else:
+        try:
+            data = block.encode("ascii")
+        except UnicodeEncodeError:
+            data = None  # not plain numbers: the slow path below names the line
     if data is not None:
         motion = parse_block(data, n_frames, n_channels)
         if motion is not None and _peak(motion) <= MAX_VALUE:
@@ -686,11 +762,12 @@ def _parse_motion_block(block: str, first_line: int, n_channels: int, n_frames: 
         # for blocks the vectorised reader does not vouch for.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
+            block = _as_text(block)
             motion = np.loadtxt(block.split("\n"), dtype=np.float64, comments=None, ndmin=2)
     except ValueError:
         motion = None
     if motion is None or motion.shape != (n_frames, n_channels) or not np.abs(motion).max(initial=0.0) <= MAX_VALUE:
-        _diagnose_motion(block, first_line, n_channels, n_frames, path)
+        _diagnose_motion(_as_text(block), first_line, n_channels, n_frames, path)
         raise BVHError("malformed MOTION block", path=path, line=first_line)  # pragma: no cover
     return motion
 

@@ -23,7 +23,7 @@ from typing import Optional
 
 import numpy as np
 
-from mocapbench.compiled import MIN_WORK, load
+from mocapbench.compiled import MIN_WORK, load, loaded
 
 KERNELS = "mocapbench.datasets._kernels"
 
@@ -129,9 +129,12 @@ def parse_block(data: bytes, n_frames: int, n_channels: int) -> Optional[np.ndar
     """The (n_frames, n_channels) values of a MOTION block's bytes, or ``None`` when the block
     is not one frame per line of plain numbers (see :func:`parse_block_numpy`). Blocks of at
     least :data:`mocapbench.compiled.MIN_WORK` values take the compiled pass of
-    :mod:`mocapbench.datasets._kernels` (where it loads), which gives the same values bit for bit
+    :mod:`mocapbench.datasets._kernels` (where it loads; smaller ones once it is loaded), which gives the same values bit for bit
     (``bench/test_bench_bvh.py::test_motion_text_to_floats`` times both)."""
-    kernels = load(KERNELS) if n_frames > 0 and n_channels > 0 and n_frames * n_channels >= MIN_WORK else None
+    if n_frames <= 0 or n_channels <= 0:
+        kernels = None
+    else:
+        kernels = load(KERNELS) if n_frames * n_channels >= MIN_WORK else loaded(KERNELS)
     if kernels is not None:
         return kernels.parse_block_compiled(data, n_frames, n_channels)
     return parse_block_numpy(data, n_frames, n_channels)

@@ -16,11 +16,13 @@ kinematics loops over joints only, never over frames.
 from __future__ import annotations
 
 import functools
-from typing import Tuple, Union
+from typing import Optional, Tuple, Union
 
 import numpy as np
 
-from mocapbench.compiled import MIN_WORK, load
+from mocapbench.compiled import MIN_WORK, load, loaded
+
+KERNELS = "mocapbench.datasets._kernels"
 
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
@@ -94,11 +96,32 @@ def _assemble(m, shape) -> np.ndarray:
 def euler_entries(radians_by_axis: np.ndarray, order: str):
     """The 3x3 entries (nested lists of arrays or the constants 0, 1) of the rotation for
     angles in radians given axis-first, ``radians_by_axis[k]`` for ``order[k]``."""
-    c, s = np.cos(radians_by_axis), np.sin(radians_by_axis)
+    return _euler_entries(np.cos(radians_by_axis), np.sin(radians_by_axis), order)
+
+
+def _euler_entries(c, s, order: str):
     m = _sparse_axis(_AXIS[order[0]], c[0], s[0])
     for n in range(1, len(order)):
         m = _sparse_matmul(m, _sparse_axis(_AXIS[order[n]], c[n], s[n]))
     return m
+
+
+def euler_columns(radians_by_axis: np.ndarray, order: str, joints: np.ndarray, local: np.ndarray) -> None:
+    """Write the rotations of ``radians_by_axis`` (n_axes, G, n), axis-first in ``order``, into
+    ``local[:3, :3, joints]`` of a frames-last block of local transforms (3, 4, J, n), in place:
+    :func:`euler_entries`' values, by the compiled kernel for blocks of at least
+    :data:`mocapbench.compiled.MIN_WORK` joint-frames (or any once it is loaded), else numpy.
+    The cosines and sines are numpy's either way, so both give the same bits."""
+    c, s = np.cos(radians_by_axis), np.sin(radians_by_axis)
+    kernels = load(KERNELS) if c.shape[1] * c.shape[2] >= MIN_WORK else loaded(KERNELS)
+    if kernels is not None:
+        kernels.euler_columns_compiled(c, s, [_AXIS[a] for a in order], joints, local)
+        return
+    m = _euler_entries(c, s, order)
+    where = slice(None) if len(joints) == local.shape[2] else joints
+    for r in range(3):
+        for q in range(3):
+            local[r, q, where] = m[r][q]
 
 
 def euler_to_matrix(angles, order: str, degrees: bool = True) -> np.ndarray:
@@ -177,10 +200,16 @@ def check_tree(parents) -> np.ndarray:
 #: Frames per block in forward kinematics: a block's arrays stay in cache, and memory stays
 #: bounded on long files.
 FK_BLOCK = 1024
+#: ... when the compiled kernels run: their arrays then stay in the L2 cache (a quarter of
+#: the time per frame again on the shared clips; numpy's per-call cost wants longer blocks).
+COMPILED_FK_BLOCK = 256
 
 
-def frame_blocks(n_frames: int, block: int = FK_BLOCK):
-    """``(start, stop)`` of consecutive blocks of at most ``block`` frames."""
+def frame_blocks(n_frames: int, block: Optional[int] = None):
+    """``(start, stop)`` of consecutive blocks of at most ``block`` frames (by default
+    :data:`COMPILED_FK_BLOCK` where the kernels are loaded, else :data:`FK_BLOCK`)."""
+    if block is None:
+        block = COMPILED_FK_BLOCK if loaded(KERNELS) is not None else FK_BLOCK
     return [(s0, min(n_frames, s0 + block)) for s0 in range(0, n_frames, block)]
 
 
@@ -189,9 +218,9 @@ def fk_columns(parents, local: np.ndarray) -> np.ndarray:
     ``local[a, b, j]`` is entry (a, b) of joint j's local transform over the frames.
 
     Blocks of at least :data:`mocapbench.compiled.MIN_WORK` joint-frames take the compiled
-    kernel of :mod:`mocapbench.datasets._kernels` (where it loads), smaller ones
-    :func:`fk_columns_numpy`; both give the same values bit for bit."""
-    kernels = load("mocapbench.datasets._kernels") if local.shape[2] * local.shape[3] >= MIN_WORK else None
+    kernel of :mod:`mocapbench.datasets._kernels` (where it loads), smaller ones too once it
+    is loaded, others :func:`fk_columns_numpy`; both give the same values bit for bit."""
+    kernels = load(KERNELS) if local.shape[2] * local.shape[3] >= MIN_WORK else loaded(KERNELS)
     if kernels is not None:
         return kernels.fk_columns_compiled(parents, local)
     return fk_columns_numpy(parents, local)

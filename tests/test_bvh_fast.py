@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from mocapbench import compiled
 from mocapbench.datasets import bvh, bvh_numbers
+from mocapbench.datasets import kinematics
 from mocapbench.datasets.kinematics import euler_to_matrix, fk_columns_numpy, forward_kinematics
 from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.testing.kinematics import forward_kinematics_reference
@@ -224,6 +225,35 @@ def test_compiled_forward_kinematics_is_the_numpy_one_bit_for_bit():
     assert np.array_equal(bits(got), bits(fk_columns_numpy(parents, local)))
 
 
+@pytest.mark.parametrize("order", ["ZXY", "XYZ", "YZX", "XZY", "YXZ", "ZYX", "ZXZ", "XYX", "YZY", "X", "YX", "ZY"])
+def test_compiled_euler_columns_are_the_numpy_ones_bit_for_bit(order):
+    rng = np.random.default_rng(len(order))
+    rad = rng.uniform(-4, 4, (len(order), 5, 300))
+    rad[:, 0, :7] = [0.0, np.pi / 2, -np.pi, 1e-300, -0.0, np.pi, 2.5]  # zeros (of both signs) and quarter turns
+    joints = np.array([1, 3, 4, 6, 7])  # a group of some joints of a block of 9
+    want = euler_to_matrix(np.moveaxis(rad, 0, -1), order, degrees=False)  # (5, 300, 3, 3), numpy's entries
+    local = np.full((3, 4, 9, 300), 7.0)
+    c, s = np.cos(rad), np.sin(rad)
+    _kernels().euler_columns_compiled(c, s, [kinematics._AXIS[a] for a in order], joints, local)
+    assert np.array_equal(bits(local[:, :3][:, :, joints]), bits(want.transpose(2, 3, 0, 1)))
+    untouched = np.setdiff1d(np.arange(9), joints)
+    assert np.all(local[:, :3][:, :, untouched] == 7.0) and np.all(local[:, 3] == 7.0)
+
+
+def test_euler_columns_take_loaded_kernels_for_small_blocks_and_numpy_gives_the_same(monkeypatch):
+    k = _kernels()
+    rad = np.random.default_rng(1).uniform(-4, 4, (3, 2, 10))  # 20 joint-frames, far below MIN_WORK
+    calls = []
+    real = k.euler_columns_compiled
+    monkeypatch.setattr(k, "euler_columns_compiled", lambda *a: calls.append(1) or real(*a))
+    fast, slow = np.zeros((3, 4, 2, 10)), np.zeros((3, 4, 2, 10))
+    kinematics.euler_columns(rad, "ZXY", np.arange(2), fast)
+    assert calls == [1]  # the module is loaded: the kernel runs
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    kinematics.euler_columns(rad, "ZXY", np.arange(2), slow)
+    assert calls == [1] and np.array_equal(bits(fast), bits(slow))
+
+
 def test_bvh_positions_are_the_reference_loop_bit_for_bit():
     b = bvh.loads(cmu_style_bvh(n_frames=40, fps=120, seed=2))
     pos, rot = b.fk(end_sites=True)
@@ -281,3 +311,64 @@ def test_shared_clips_write_as_one_format_per_value(bandai_files):
     for path in bandai_files[::10]:
         b = bvh.load(path)
         assert bvh.dumps(b).split("Frame Time:", 1)[1].split("\n", 1)[1] == one_format_per_value(b), path.name
+
+
+# -- a file's MOTION block read as bytes: the same as its text --------------------------------
+def _second_value_of_frame(text, frame, token):
+    lines = text.split("\n")
+    at = lines.index(next(line for line in lines if line.startswith("Frame Time"))) + frame
+    values = lines[at].split(" ")
+    values[1] = token
+    lines[at] = " ".join(values)
+    return "\n".join(lines)
+
+
+FILE_EDITS = {
+    "as written": lambda t: t.encode(),
+    "CRLF": lambda t: t.replace("\n", "\r\n").encode(),
+    "blank lines in the header": lambda t: t.replace("\nFrames:", "\n\n  \nFrames:").replace("\nFrame Time", "\n\nFrame Time").encode(),
+    "no final newline": lambda t: t.rstrip("\n").encode(),
+    "UTF-8 name": lambda t: t.replace("Hips", "Hüfte").encode("utf-8"),
+    "Latin-1 name": lambda t: t.replace("Hips", "Hüfte").encode("latin-1"),
+    "a bad value": lambda t: _second_value_of_frame(t, 2, "1.2.3").encode(),
+    "a non-ASCII value": lambda t: _second_value_of_frame(t, 3, "1é").encode("latin-1"),
+    "a huge value": lambda t: _second_value_of_frame(t, 2, "5e9").encode(),
+    "a missing line": lambda t: t.rstrip("\n").rsplit("\n", 1)[0].encode(),
+    "ends on Frame Time": lambda t: (t.split("Frames:")[0] + "Frames: 0\nFrame Time: 0.01").encode(),
+    "Frames missing": lambda t: t.split("Frame Time")[0].rstrip("\n").encode(),
+}
+
+
+def _outcome(read):
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        try:
+            b = read()
+        except bvh.BVHError as exc:
+            return ("error", str(exc)), [str(w.message) for w in seen]
+    return (b.skeleton.names, b.frame_time, bits(b.motion).tolist()), [str(w.message) for w in seen]
+
+
+@pytest.mark.parametrize("edit", FILE_EDITS)
+def test_a_file_reads_as_its_decoded_text_does(tmp_path, edit):
+    data = FILE_EDITS[edit](cmu_style_bvh(n_frames=70, fps=120, seed=6))
+    path = tmp_path / "clip.bvh"
+    path.write_bytes(data)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        text = data.decode("latin-1")
+    got, want = _outcome(lambda: bvh.load(path)), _outcome(lambda: bvh.loads(text, path=str(path)))
+    assert got == want
+    if edit in ("a bad value", "a huge value", "a missing line"):
+        assert str(path) in (got[0][1] if got[0][0] == "error" else got[1][0])
+
+
+def test_a_file_s_motion_values_are_not_decoded_to_text(tmp_path, monkeypatch):
+    path = tmp_path / "clip.bvh"
+    path.write_bytes(FILE_EDITS["CRLF"](cmu_style_bvh(n_frames=70, fps=120, seed=6)))
+    decoded = []
+    real = bvh._decode
+    monkeypatch.setattr(bvh, "_decode", lambda data: decoded.append(len(data)) or real(data))
+    b = bvh.load(path)
+    assert b.n_frames == 70 and len(decoded) == 1 and decoded[0] < path.stat().st_size / 4  # the header only

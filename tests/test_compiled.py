@@ -34,3 +34,24 @@ def test_a_missing_numba_gives_no_kernels_and_other_import_errors_surface(monkey
         compiled.load("broken_kernels")
     for name in ("needs_numba_kernels", "broken_kernels"):
         sys.modules.pop(name, None)
+
+
+def test_loaded_gives_a_kernel_module_only_once_it_is_imported(monkeypatch):
+    monkeypatch.delenv("MOCAPBENCH_NUMBA", raising=False)
+    assert compiled.loaded("mocapbench.no_such_kernels") is None  # never imported: not imported now
+    assert "mocapbench.no_such_kernels" not in sys.modules
+    k = compiled.load(bvh_numbers.KERNELS)
+    if k is None:
+        pytest.skip("numba is not installed")
+    assert compiled.loaded(bvh_numbers.KERNELS) is k
+    # a small block takes the loaded kernel, with the same values as numpy
+    calls = []
+    real = k.parse_block_compiled
+    monkeypatch.setattr(k, "parse_block_compiled", lambda *a: calls.append(a[1:]) or real(*a))
+    data = b"1.5 -2\n0.25 3e2\n"
+    assert bvh_numbers.parse_block(data, 2, 2).tolist() == [[1.5, -2.0], [0.25, 300.0]] and calls == [(2, 2)]
+    assert bvh_numbers.parse_block_numpy(data, 2, 2).tolist() == [[1.5, -2.0], [0.25, 300.0]]
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    assert compiled.loaded(bvh_numbers.KERNELS) is None
+    bvh_numbers.parse_block(data, 2, 2)
+    assert calls == [(2, 2)]

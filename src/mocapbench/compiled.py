@@ -7,13 +7,15 @@ again. Callers reach such a module only through :func:`load`, which returns ``No
 is not installed or ``MOCAPBENCH_NUMBA=0`` is set; every caller keeps its numpy code for that
 case, and the tests compare the two. numba is imported on the first load only, so importing the
 package costs nothing, and work too small to repay that import keeps to numpy
-(:data:`MIN_WORK`).
+(:data:`MIN_WORK`) unless the kernels are loaded already (:func:`loaded`): then even a small
+job takes them, the import being paid.
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import sys
 from types import ModuleType
 from typing import Optional, Set
 
@@ -44,3 +46,10 @@ def load(module: str) -> Optional[ModuleType]:
             raise  # a defect in the module itself, not a missing numba
         _ABSENT.add(module)
         return None
+
+
+def loaded(module: str) -> Optional[ModuleType]:
+    """The kernel module ``module`` if this process has imported it already (and the kernels
+    are on), else None: for work below :data:`MIN_WORK`, which should not pay numba's import
+    but loses nothing by taking kernels that are there (they give numpy's values)."""
+    return sys.modules.get(module) if enabled() and module not in _ABSENT else None
