@@ -197,8 +197,9 @@ def resolve_checkpoint(path, method: Optional[str] = None,
     """(method name, parameters) that serve checkpoint ``path``.
 
     Without ``method``, the registered name of the checkpoint's class whose bound parameters
-    agree with the checkpoint's architecture (the first of that class when none agrees
-    wholly: the architecture comes from the checkpoint on loading either way). With
+    agree with the checkpoint's architecture, then with its other recorded parameters (the
+    first of that class when none agrees wholly: the architecture comes from the checkpoint
+    on loading either way). With
     ``method`` (a chain too), a stage of the checkpoint's class must be in it, and each
     architecture parameter set explicitly in ``params`` (``key`` or ``STAGE.key``) must
     agree with the checkpoint: a ParameterError names every one that does not."""
@@ -210,9 +211,15 @@ def resolve_checkpoint(path, method: Optional[str] = None,
         raise MocapbenchError(f"{path}: trained as {meta.get('method')!r}, which no registered method serves")
     names = [n for n, _ in candidates]
     if method is None:
-        def agreement(item) -> int:
+        recorded = meta.get("params", {})
+
+        def agreement(item) -> Tuple[int, int]:
+            # the architecture first; then the other parameters a name binds (a training
+            # loss, say), so that variants of one network resolve to their own names
             defaults = _registered_defaults(item[1])
-            return sum(defaults.get(k) == v for k, v in arch.items())
+            bound = getattr(item[1], "keywords", {}) or {}
+            return (sum(defaults.get(k) == v for k, v in arch.items()),
+                    sum(recorded.get(k) == v for k, v in bound.items() if k not in arch))
 
         method = max(candidates, key=agreement)[0]  # max keeps the first of equals
         stages = [method]

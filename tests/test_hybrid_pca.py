@@ -103,3 +103,17 @@ def test_the_checkpoint_carries_the_subspace(tmp_path, trained):
                                   trained.denoise(noisy, mask, toy_skeleton(), FPS))
     with pytest.raises(ParameterError, match="pca_components=32 \\(the checkpoint has 8\\)"):
         resolve_checkpoint(path, "hybrid-pca", {"pca_components": 32})
+
+
+def test_the_log_variant_trains_on_the_log_loss_and_its_checkpoint_names_it(tmp_path, trained):
+    log = create_method("hybrid-pca-log", **{**TINY, "iterations": 24}).fit(TRAIN, VAL, noise="paper", seed=1)
+    assert log.loss == "log" and log.training_info()["loss"] == "log" and trained.training_info()["loss"] == "eq4"
+    same_start = {k: v for k, v in trained.net_.state_dict().items() if k.startswith("fill_")}
+    assert all(torch.equal(v, log.net_.state_dict()[k]) for k, v in same_start.items())  # the same subspace
+    assert not torch.equal(log.net_.gru.weight_ih_l0, trained.net_.gru.weight_ih_l0)  # another loss, other steps
+    assert log.meta_["config_hash"] != trained.meta_["config_hash"]
+    path = log.save(tmp_path / "log.pt")
+    # the architecture is hybrid-pca's; the recorded loss decides between the two names
+    assert resolve_checkpoint(path) == ("hybrid-pca-log", {"checkpoint": str(path)})
+    assert resolve_checkpoint(trained.save(tmp_path / "eq4.pt"))[0] == "hybrid-pca"
+    assert from_checkpoint(path).loss == "log"
