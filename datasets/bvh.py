@@ -107,6 +107,26 @@ class BVHSkeleton:
         # same for every skeleton with these channel lists (most files of a capture share them).
         self._pos_joint, self._pos_axis, self._pos_col, self._rot_groups = _channel_maps(tuple(self.channels))
 
+    @functools.cached_property
+    def _inner_rot_groups(self):
+        """:attr:`_rot_groups` without the joints that have no child joint."""
+        inner = np.zeros(self.n_joints, dtype=bool)
+        inner[self.parents[self.parents >= 0]] = True
+        out = []
+        for order, js, cols in self._rot_groups:
+            keep = inner[js]
+            if keep.any():
+                out.append((order, js[keep], cols[keep]))
+        return out
+
+    @functools.cached_property
+    def _fixed_without_leaves(self) -> np.ndarray:
+        """The joints whose rotation is the identity when leaves' rotations are skipped."""
+        fixed = np.ones(self.n_joints, dtype=bool)
+        for _, js, _ in self._inner_rot_groups:
+            fixed[js] = False
+        return np.flatnonzero(fixed)
+
     # -- structure -----------------------------------------------------------
     @property
     def n_joints(self) -> int:
@@ -262,12 +282,14 @@ class BVH:
             out[:, js] = euler_to_matrix(self.motion[:, cols], order)
         return out
 
-    def world_blocks(self, translations: Optional[np.ndarray] = None):
+    def world_blocks(self, translations: Optional[np.ndarray] = None, leaf_rotations: bool = True):
         """Yield ``(start, stop, W)``: world transforms W (3, 4, J, n) ``[R | p]`` of a block of
         n = stop - start frames, laid out frames-last, straight from the channels (the fast
         path behind :meth:`positions` and :meth:`fk`; see
         :func:`~mocapbench.datasets.kinematics.fk_columns`). ``translations`` (T, J, 3), if
-        given, replaces :meth:`local_translations`."""
+        given, replaces :meth:`local_translations`. Without ``leaf_rotations`` the rotation
+        of a joint with no child joint is left as the identity: no position depends on it
+        but its End Sites' (what :meth:`positions` without End Sites needs)."""
         sk = self.skeleton
         J, T = sk.n_joints, self.n_frames
         if translations is not None:
@@ -284,10 +306,11 @@ class BVH:
                     local[sk._pos_axis, 3, sk._pos_joint] = mT[sk._pos_col, s0:s1]
             else:
                 local[:, 3] = translations[s0:s1].transpose(2, 1, 0)
-            for order, js, cols in sk._rot_groups:
+            for order, js, cols in (sk._rot_groups if leaf_rotations else sk._inner_rot_groups):
                 euler_columns(np.deg2rad(mT[cols.T, s0:s1]), order, js, local)
-            if no_rot.size:
-                local[:, :3, no_rot] = np.eye(3)[:, :, None, None]
+            fixed = no_rot if leaf_rotations else sk._fixed_without_leaves
+            if fixed.size:
+                local[:, :3, fixed] = np.eye(3)[:, :, None, None]
             yield s0, s1, fk_columns(sk.parents, local)
 
     def fk(self, end_sites: bool = False, translations: Optional[np.ndarray] = None
@@ -309,7 +332,7 @@ class BVH:
         ``translations`` (T, J, 3), if given, replaces :meth:`local_translations`."""
         J, E = self.skeleton.n_joints, len(self.skeleton.end_sites) if end_sites else 0
         pos = np.empty((self.n_frames, J + E, 3))
-        for s0, s1, W in self.world_blocks(translations):
+        for s0, s1, W in self.world_blocks(translations, leaf_rotations=bool(E)):
             pos[s0:s1, :J] = W[:, 3].transpose(2, 1, 0)
             if E:
                 pos[s0:s1, J:] = self._end_sites_of_block(W)

@@ -267,6 +267,19 @@ def test_bvh_positions_are_the_reference_loop_bit_for_bit():
         np.testing.assert_allclose(pos[:, J + e], ref_pos[:, parent] + ref_rot[:, parent] @ offset, atol=1e-12)
 
 
+def test_positions_skip_leaf_rotations_and_give_fk_s_positions_bit_for_bit():
+    b = bvh.loads(cmu_style_bvh(n_frames=300, fps=120, seed=8))
+    sk = b.skeleton
+    leaves = np.setdiff1d(np.arange(sk.n_joints), sk.parents[sk.parents >= 0])
+    rotated_leaves = [j for j in leaves if sk.rotation_orders[j]]
+    assert rotated_leaves  # the case that matters: leaves with rotation channels
+    assert not set(rotated_leaves) & {int(j) for _, js, _ in sk._inner_rot_groups for j in js}
+    assert set(rotated_leaves) <= set(sk._fixed_without_leaves.tolist())
+    assert np.array_equal(bits(b.positions()), bits(b.fk()[0]))
+    # the End Sites still see their parents' rotations
+    assert np.array_equal(bits(b.positions(end_sites=True)), bits(b.fk(end_sites=True)[0]))
+
+
 # -- the HIERARCHY parsed once per text ----------------------------------------------------------
 def test_a_repeated_hierarchy_gives_an_equal_independent_skeleton():
     text = cmu_style_bvh(n_frames=3, fps=120, seed=4)
