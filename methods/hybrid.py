@@ -4,6 +4,8 @@ Registered names:
 
 - ``hybrid-causal``: a GRU, the causal outlier detector and the causal fill (each joint's
   last trusted value); causal, and it streams (:meth:`HybridMethod.stream`);
+- ``hybrid-causal-log``: ``hybrid-causal`` trained on the per-window log of eq. 4
+  (``loss="log"``, see ``hybrid-pca-log`` below); causal, and it streams;
 - ``hybrid``: a bidirectional GRU, the offline detector and the offline fill (the straight
   line between a joint's trusted neighbours); offline;
 - ``hybrid-pca``: as ``hybrid``, the fill being ``pca-window``'s estimate of the clip
@@ -287,6 +289,7 @@ class _SubspaceEstimate:
 
 
 register_method("hybrid-causal", layers=1, hidden=256, bidirectional=False)(HybridMethod)
+register_method("hybrid-causal-log", layers=1, hidden=256, bidirectional=False, loss="log")(HybridMethod)
 register_method("hybrid", layers=1, hidden=256, bidirectional=True)(HybridMethod)
 register_method("hybrid-pca", layers=1, hidden=256, bidirectional=True)(HybridPCAMethod)
 register_method("hybrid-pca-log", layers=1, hidden=256, bidirectional=True, loss="log")(HybridPCAMethod)

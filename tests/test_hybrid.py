@@ -45,10 +45,13 @@ def trained():
 
 
 def test_variants_registered():
-    assert {"hybrid-causal", "hybrid"} <= set(list_methods())
-    assert is_causal("hybrid-causal") and not is_causal("hybrid")
+    assert {"hybrid-causal", "hybrid-causal-log", "hybrid"} <= set(list_methods())
+    assert is_causal("hybrid-causal") and is_causal("hybrid-causal-log") and not is_causal("hybrid")
     m = create_method("hybrid-causal")
-    assert m.trainable and m.needs_fit and m.training_noise() == "train-mix"
+    assert m.trainable and m.needs_fit and m.training_noise() == "train-mix" and m.loss == "eq4"
+    log = create_method("hybrid-causal-log")
+    assert log.loss == "log" and {k: v for k, v in log.get_params().items() if k != "loss"} == {
+        k: v for k, v in m.get_params().items() if k != "loss"}
 
 
 @pytest.mark.parametrize("name", ["hybrid-causal", "hybrid"])
