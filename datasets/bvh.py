@@ -438,8 +438,8 @@ def load(path) -> BVH:
         raise BVHError(f"only BVH is read, not {suffix or 'a file without suffix'}; convert it to .bvh first "
                        "(Blender, MotionBuilder and most capture software export BVH)", path=str(path))
     # The MOTION block's values go to the parser as the file's bytes: only the header is
-    # decoded to text (a block of numbers is ASCII, and decoding it only to encode it again
-    # costs a fifth of the load).
+    # decoded to text (a block of numbers is ASCII; decoding it only to encode it again is
+    # a measurable part of the load, bench/test_bench_bvh.py).
     data = _read_bytes(path)
     head_end = _motion_head_end(data)
     if head_end is not None:

@@ -296,7 +296,7 @@ def eq4_loss(estimate: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
 
 #: m^2 (eq. 4 of one frame, summed over its coordinates) added to each window's error before
 #: the log of ``loss="log"``, so that a window with almost nothing to rebuild does not take
-#: an unbounded weight; about a tenth of a window's error under ``paper`` noise
+#: an unbounded weight; well below a window's error under ``paper`` noise
 LOG_FLOOR = 1e-3
 
 
@@ -334,7 +334,8 @@ def velocity_loss(estimate: torch.Tensor, clean: torch.Tensor) -> torch.Tensor:
 def loss_of(net, clean, noisy, mask, labels, bce_weight: float, h0: Optional[torch.Tensor] = None,
             vel_weight: float = 0.0, loss_kind: str = "eq4"):
     """(loss, final hidden state) of one batch of windows started from hidden state ``h0``:
-    eq. 4 (or its per-window log, :func:`estimate_loss`), plus ``vel_weight`` times :func:`velocity_loss`, plus the gate's BCE. A network
+    eq. 4 (or its per-window log, :func:`estimate_loss`), plus ``vel_weight`` times
+    :func:`velocity_loss`, plus the gate's BCE. A network
     whose estimate covers only the last frames of its windows (the causal SmoothNet: the
     last one) is scored on those frames."""
     estimate, logits, h = net(noisy, mask, h0)
