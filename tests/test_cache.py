@@ -9,6 +9,8 @@ import hashlib
 import io
 import json
 import pickle
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -16,7 +18,7 @@ import numpy as np
 import pytest
 
 from mocapbench import fitstate, leaderboard
-from mocapbench.cache import Cache, CacheError, CacheWarning
+from mocapbench.cache import Cache, CacheError, CacheWarning, method_modules, module_closure, source_fingerprint
 from mocapbench.evaluation import fit_method, get_dataset
 from mocapbench.leaderboard import Config
 from mocapbench.methods import METHODS, Method, create_method, list_methods, register_method
@@ -341,3 +343,79 @@ def test_a_fit_needing_torch_is_kept_where_torch_is_missing(tmp_path, monkeypatc
     assert (tmp_path / "fits" / "k.fit").exists()  # a sound entry, not damaged: kept
     monkeypatch.undo()
     assert torch.equal(cache.get_object("fits", "k").weights_, torch.ones(2))
+
+
+# -- what a key fingerprints ------------------------------------------------------------
+def _package(root: Path, name: str, files: dict) -> None:
+    pkg = root / name
+    pkg.mkdir()
+    for rel, text in files.items():
+        (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
+        (pkg / rel).write_text(text)
+
+
+@pytest.fixture
+def lazy_package(tmp_path, monkeypatch):
+    """A package whose modules reach each other only inside functions or by name."""
+    name = f"lazypkg_{tmp_path.name.replace('-', '_')}"
+    _package(tmp_path, name, {
+        "__init__.py": "",
+        "top.py": f"def run():\n    from {name} import inner\n    return inner.f()\n",
+        "inner.py": f"KERNELS = '{name}.kernels'\n\ndef f():\n    from .sub.deep import g\n    return g\n",
+        "kernels.py": "import numpy_that_is_not_installed\n",
+        "sub/__init__.py": "",
+        "sub/deep.py": "from .. import leaf as _leaf\nfrom .. import top\n\ndef g():\n    return _leaf\n",
+        "leaf.py": "X = 1\n",
+        "unused.py": "Y = 2\n",
+    })
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield name, tmp_path / name
+    for key in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
+        del sys.modules[key]
+
+
+def test_the_closure_follows_imports_inside_functions_and_modules_named_by_string(lazy_package):
+    name, _ = lazy_package
+    closure = module_closure([f"{name}.top"], root=name)
+    assert closure == sorted(f"{name}.{m}" for m in ("top", "inner", "kernels", "sub.deep", "leaf"))
+    # found from the sources alone: nothing imported (kernels would fail to import)
+    assert not [k for k in sys.modules if k.startswith(name)]
+
+
+def test_an_edit_to_a_lazily_imported_module_changes_the_fingerprint(lazy_package):
+    name, path = lazy_package
+    before = source_fingerprint(module_closure([f"{name}.top"], root=name))
+    (path / "unused.py").write_text("Y = 3\n")
+    assert source_fingerprint(module_closure([f"{name}.top"], root=name)) == before
+    (path / "sub" / "deep.py").write_text((path / "sub" / "deep.py").read_text() + "\n# edited\n")
+    assert source_fingerprint(module_closure([f"{name}.top"], root=name)) != before
+
+
+def test_a_network_method_fingerprints_its_model_and_training_modules_without_importing_torch():
+    code = (
+        "import sys\n"
+        "from mocapbench.cache import method_modules\n"
+        "from mocapbench.methods import create_method\n"
+        "mods = method_modules(create_method('hybrid-pca'))\n"
+        "print('torch' in sys.modules, 'numba' in sys.modules)\n"
+        "print(' '.join(mods))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[0] == "False False"
+    mods = set(out[1].split())
+    for part in ("_hybrid_model", "_gru_model", "_gru_train", "_checkpoint", "pca", "hybrid"):
+        assert f"mocapbench.methods.{part}" in mods
+    assert "mocapbench.methods.kalman" not in mods  # not every method: only what it uses
+
+
+def test_a_compiled_kernel_module_loaded_by_name_is_in_its_methods_key():
+    assert "mocapbench.methods._ik_kernels" in method_modules(create_method("ik"))
+    assert "mocapbench.methods._ik_kernels" not in method_modules(create_method("butterworth"))
+
+
+def test_the_metric_and_dataset_fingerprints_cover_their_submodules():
+    metrics = module_closure(leaderboard.METRIC_MODULES)
+    assert {"mocapbench.metrics.core", "mocapbench.metrics.extra", "mocapbench.metrics.world"} <= set(metrics)
+    data = module_closure(["mocapbench.datasets.bvh_dataset"])  # the BVH datasets' module
+    assert {"mocapbench.datasets.bvh", "mocapbench.datasets.bvh_numbers", "mocapbench.datasets._kernels",
+            "mocapbench.datasets.kinematics"} <= set(data)

@@ -22,11 +22,14 @@ is removed, and counts as a miss, so it is computed again. Writes are atomic
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import importlib
+import importlib.machinery
 import inspect
 import json
 import os
+import re
 import sys
 import types
 import warnings
@@ -52,27 +55,104 @@ def _file_digest(path: str) -> str:
 
 
 def source_fingerprint(modules: Iterable[str]) -> str:
-    """Digest of the named modules' source files (imported if needed)."""
+    """Digest of the named modules' source files, found without importing them."""
     parts = []
     for name in sorted(set(modules)):
-        mod = sys.modules.get(name) or importlib.import_module(name)
-        parts.append((name, _file_digest(getattr(mod, "__file__", "") or "")))
+        parts.append((name, _file_digest(module_file(name) or "")))
     return stable_hash(parts)
 
 
-def module_closure(names: Iterable[str]) -> list:
-    """The named modules and every mocapbench module they use, found through their globals
-    (imported modules, and functions or classes defined in another mocapbench module)."""
+def _package_path(name: str) -> Optional[list]:
+    mod = sys.modules.get(name)
+    if mod is not None:
+        return list(getattr(mod, "__path__", None) or []) or None
+    parent = name.rpartition(".")[0]
+    locations = _package_path(parent) if parent else None
+    if parent and not locations:
+        return None
+    spec = importlib.machinery.PathFinder.find_spec(name, locations)
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    return list(spec.submodule_search_locations)
+
+
+def module_file(name: str) -> Optional[str]:
+    """The source file of module ``name``, or None where there is no such module. A module not
+    imported yet is located through its package's path and stays unimported (it may import
+    torch or numba)."""
+    mod = sys.modules.get(name)
+    if mod is not None:
+        return getattr(mod, "__file__", None)
+    parent = name.rpartition(".")[0]
+    locations = _package_path(parent) if parent else None
+    if parent and not locations:
+        return None  # the parent is a module, not a package: ``name`` is an attribute
+    spec = importlib.machinery.PathFinder.find_spec(name, locations)
+    return spec.origin if spec is not None and spec.has_location else None
+
+
+def _within(name: str, root: str) -> bool:
+    return name == root or name.startswith(root + ".")
+
+
+def source_references(name: str, path: str, root: str = "mocapbench") -> set:
+    """Names under ``root`` that the source at ``path`` (module ``name``) refers to: every import,
+    inside functions too (the optional torch and numba modules are imported there), and every
+    string constant that is a dotted name under ``root`` (a kernel module loaded by name).
+    ``from a import b`` gives ``a.b`` where that is a module, else ``a``; a constant that names no
+    module drops out when :func:`module_file` finds no file for it."""
+    try:
+        with open(path, "rb") as fh:
+            tree = ast.parse(fh.read(), filename=path)
+    except (OSError, SyntaxError, ValueError):
+        return set()
+    package = name if os.path.basename(path).startswith("__init__.") else name.rpartition(".")[0]
+    dotted = re.compile(re.escape(root) + r"(?:\.[A-Za-z_]\w*)*\Z")
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                base = f"{base}.{node.module}" if node.module else base
+            else:
+                base = node.module or ""
+            # ``from pkg import mod`` runs pkg's __init__ too, but what computes is mod: pkg
+            # counts only where a name imported from it is not a module of its own.
+            subs = [f"{base}.{alias.name}" for alias in node.names if alias.name != "*"]
+            modules = [n for n in subs if module_file(n) is not None]
+            out.update(modules)
+            if len(modules) < len(node.names):
+                out.add(base)
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and dotted.match(node.value):
+            out.add(node.value)
+    return {n for n in out if _within(n, root)}
+
+
+def module_closure(names: Iterable[str], root: str = "mocapbench") -> list:
+    """The named modules and every module under ``root`` they use, transitively: those their
+    sources import or name (:func:`source_references`) and, for a module imported already,
+    those its globals hold (modules, and functions or classes defined in another module).
+    Nothing is imported, so a module that imports torch inside a function is fingerprinted
+    without torch."""
     seen, todo = set(), list(names)
     while todo:
         name = todo.pop()
-        if name in seen or not name.startswith("mocapbench"):
+        if name in seen or not _within(name, root):
+            continue
+        path = module_file(name)
+        if path is None:
             continue
         seen.add(name)
-        mod = sys.modules.get(name) or importlib.import_module(name)
-        for value in vars(mod).values():
+        todo.extend(source_references(name, path, root))
+        mod = sys.modules.get(name)
+        for value in vars(mod).values() if mod is not None else ():
             if isinstance(value, types.ModuleType):
-                todo.append(value.__name__)
+                # A package holds every submodule imported so far, used by it or not; those
+                # it imports itself its source names.
+                if not value.__name__.startswith(name + "."):
+                    todo.append(value.__name__)
             else:
                 owner = getattr(value, "__module__", None)
                 if isinstance(owner, str):

@@ -45,7 +45,7 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
-from mocapbench.cache import Cache, _file_digest, method_modules, source_fingerprint, stable_hash
+from mocapbench.cache import Cache, _file_digest, method_modules, module_closure, source_fingerprint, stable_hash
 from mocapbench.errors import MocapbenchError
 from mocapbench.evaluation import fit_method, get_dataset, mean_over_clips, run_cell
 from mocapbench.executors import make_executor
@@ -308,11 +308,12 @@ def plan(config: Config, cache_root: str):
     cells: List[Dict[str, Any]] = []
     tests = config.test_conditions()
     fit_noises = {config.training_noise} | (set(config.oracle_conditions()) if "oracle" in config.protocols else set())
-    code_common = source_fingerprint(METRIC_MODULES + ["mocapbench.noise"] + _noise_modules(set(tests) | fit_noises))
+    code_common = source_fingerprint(module_closure(METRIC_MODULES + ["mocapbench.noise"]
+                                                    + _noise_modules(set(tests) | fit_noises)))
     data_fp = {}
     for name in set(config.datasets) | ({config.train_dataset} if config.train_dataset else set()):
         opts = config.dataset_options.get(name, {})
-        data_fp[name] = _data_fingerprint(name, opts) + source_fingerprint(_dataset_modules(name, opts))
+        data_fp[name] = _data_fingerprint(name, opts) + source_fingerprint(module_closure(_dataset_modules(name, opts)))
     budget = config.budget.model_dump()
     for label, method, params in _entries(config):
         code = source_fingerprint(method_modules(create_method(method, **params)))
