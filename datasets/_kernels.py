@@ -26,6 +26,7 @@ that gives nothing (numba missing, or ``MOCAPBENCH_NUMBA=0``) the numpy code ser
 
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import numba
@@ -291,3 +292,173 @@ def parse_block_compiled(data: bytes, n_frames: int, n_channels: int) -> Optiona
     for start, stop, index in odd[:got]:  # the kernel checked their grammar
         out[index] = float(data[start:stop])
     return out.reshape(n_frames, n_channels)
+
+
+# -- writing ---------------------------------------------------------------------------
+#: The most significant digits the compiled writer formats: the scaled value stays below 2**52,
+#: where the rounding below is exact.
+MAX_WRITE_DIGITS = 15
+_SPLIT = 134217729.0  # 2**27 + 1: Dekker's splitting constant
+
+
+@numba.njit(**JIT)
+def _two_product(a, b):
+    """(p, e) with p = fl(a * b) and p + e = a * b exactly (Dekker; no fused multiply-add)."""
+    p = a * b
+    t = _SPLIT * a
+    ah = t - (t - a)
+    al = a - ah
+    t = _SPLIT * b
+    bh = t - (t - b)
+    bl = b - bh
+    e = ((ah * bh - p) + ah * bl + al * bh) + al * bl
+    return p, e
+
+
+@numba.njit(**JIT)
+def _round_digits(ax, digits, pow10):
+    """(n, E) with n the ``digits``-digit integer nearest ``ax / 10**(E - digits + 1)`` (ties
+    to even, on the exact binary value) and E the decimal exponent after rounding, as
+    ``'%.*g'`` rounds; E = 999 where the scale 10**(digits - 1 - E) is not an exact double
+    (values of 10**digits and more, or below about 10**(digits - 23))."""
+    # E from the binary exponent (within one of it), then corrected by the rounded n's size
+    e = int(np.floor((math.frexp(ax)[1] - 1) * 0.3010299956639812))
+    lo = pow10[digits - 1]
+    hi = pow10[digits]
+    for _ in range(3):
+        m = digits - 1 - e
+        if m < 0 or m > 22:
+            return 0, 999
+        p, err = _two_product(ax, pow10[m])
+        n0 = np.floor(p)
+        r = (p - n0) - 0.5  # exact: p < 2**52
+        if r > -err:
+            n = n0 + 1.0
+        elif r < -err:
+            n = n0
+        else:  # a tie on the exact value: to even
+            n = n0 + 1.0 if n0 % 2.0 == 1.0 else n0
+        if n == hi:  # rounded up to the next power of ten: one digit fewer, same value
+            return int(lo), e + 1
+        if n > hi:
+            e += 1
+        elif n < lo:
+            e -= 1
+        else:
+            return int(n), e
+    return 0, 999
+
+
+@numba.njit(**JIT)
+def _put_digits(out, end, n, count):
+    """The last ``count`` decimal digits of ``n`` into ``out[end - count:end]``."""
+    for j in range(end - 1, end - count - 1, -1):
+        out[j] = 48 + n % 10
+        n //= 10
+
+
+@numba.njit(**JIT)
+def _format_value(x, digits, pow10, out, pos):
+    """Writes ``'%.{digits}g' % x`` at ``out[pos:]``; returns its length, or 0 where this kernel
+    leaves the value to Python (NaN, infinities, the exponents :func:`_round_digits` refuses)."""
+    if not np.isfinite(x):
+        return 0
+    neg = np.signbit(x)  # -0.0 prints as "-0"
+    k = pos
+    if neg:
+        out[k] = 45
+        k += 1
+    ax = -x if neg else x
+    if ax == 0.0:
+        out[k] = 48
+        return k + 1 - pos
+    n, e = _round_digits(ax, digits, pow10)
+    if e == 999:
+        return 0
+    scientific = e < -4 or e >= digits
+    # n has ``digits`` digits; the zeros ending its fraction are dropped, as %g drops them
+    kept = digits
+    whole = 1 if scientific else e + 1  # digits before the point
+    while kept > 1 and kept > whole and n % 10 == 0:
+        n //= 10
+        kept -= 1
+    if whole <= 0:  # "0.", -e - 1 zeros, the digits
+        out[k] = 48
+        out[k + 1] = 46
+        k += 2
+        for _ in range(-e - 1):
+            out[k] = 48
+            k += 1
+        _put_digits(out, k + kept, n, kept)
+        k += kept
+    else:
+        frac = kept - whole
+        if frac > 0:
+            _put_digits(out, k + kept + 1, n, frac)
+            out[k + whole] = 46
+            _put_digits(out, k + whole, n // 10 ** frac, whole)
+            k += kept + 1
+        else:
+            _put_digits(out, k + whole, n, whole)
+            k += whole
+    if scientific:  # "e", the sign, at least two digits
+        out[k] = 101
+        out[k + 1] = 45 if e < 0 else 43
+        ae = -e if e < 0 else e
+        width = 3 if ae >= 100 else 2
+        _put_digits(out, k + 2 + width, ae, width)
+        k += 2 + width
+    return k - pos
+
+
+@numba.njit(**JIT)
+def _format_run(flat, start, n_channels, digits, pow10, out, pos):
+    """Values ``flat[start:]`` as MOTION text into ``out[pos:]`` (a space after each value, a
+    line break after each frame's last), until the end, a value left to Python, or ``out``
+    too full for one more value (:data:`_SLOT` bytes); returns (position, next value)."""
+    n = flat.size
+    limit = out.size - _SLOT
+    i = start
+    while i < n and pos <= limit:
+        length = _format_value(flat[i], digits, pow10, out, pos)
+        if length == 0:
+            return pos, i
+        pos += length
+        out[pos] = 10 if i % n_channels == n_channels - 1 else 32
+        pos += 1
+        i += 1
+    return pos, i
+
+
+#: Bytes one formatted value and its separator can take (``'%.15g'``'s longest is 23).
+_SLOT = 32
+#: Bytes of text the writer fills before handing them over.
+_WRITE_CHUNK = 1 << 22
+
+
+def format_block_compiled(motion: np.ndarray, digits: int) -> Optional[bytes]:
+    """The MOTION lines of ``motion`` (frames x channels, float64): each value as
+    ``'%.{digits}g' % value`` gives it, a space between values, a line break after each frame;
+    ``None`` unless ``1 <= digits <= MAX_WRITE_DIGITS``. The decimal digits are rounded from the exact
+    binary value, ties to even, as Python rounds them (Dekker's exact product by a power of
+    ten); NaN, infinities and the few exponents where that power is inexact go to Python."""
+    if not 1 <= digits <= MAX_WRITE_DIGITS:
+        return None
+    flat = np.ascontiguousarray(motion, dtype=np.float64).ravel()
+    n_channels = motion.shape[1]
+    fmt = f"%.{digits}g"
+    out = np.empty(min(_WRITE_CHUNK, flat.size * _SLOT + _SLOT), dtype=np.uint8)
+    parts = []
+    i = pos = 0
+    while i < flat.size:
+        pos, i = _format_run(flat, i, n_channels, digits, _POW10, out, pos)
+        if i < flat.size and pos <= out.size - _SLOT:  # a value left to Python
+            text = (fmt % flat[i]).encode("ascii") + (b"\n" if i % n_channels == n_channels - 1 else b" ")
+            out[pos:pos + len(text)] = np.frombuffer(text, dtype=np.uint8)
+            pos += len(text)
+            i += 1
+        elif i < flat.size:  # the buffer is full
+            parts.append(out[:pos].tobytes())
+            pos = 0
+    parts.append(out[:pos].tobytes())
+    return b"".join(parts)

@@ -35,9 +35,10 @@ from typing import Dict, List, Optional, Tuple, Union
 import numpy as np
 
 from mocapbench import io as _io
+from mocapbench import compiled
 from mocapbench.errors import InputError
 
-from .bvh_numbers import parse_block
+from .bvh_numbers import KERNELS, parse_block
 from .kinematics import euler_columns, euler_to_matrix, fk_columns, frame_blocks
 
 __all__ = [
@@ -866,7 +867,16 @@ def _fmt(x: float, digits: int) -> str:
 
 def dumps(bvh: BVH, digits: int = 10) -> str:
     """BVH text for ``bvh``: tab-indented HIERARCHY, values with ``digits`` significant digits
-    (10 keeps every value a 6-digit file holds exactly)."""
+    (10 keeps every value a 6-digit file holds exactly), as ``'%.{digits}g'`` writes them."""
+    return _dump_head(bvh, digits) + _motion_text(bvh.motion, digits).decode("ascii")
+
+
+def _dump_bytes(bvh: BVH, digits: int) -> bytes:
+    return _dump_head(bvh, digits).encode("utf-8") + _motion_text(bvh.motion, digits)
+
+
+def _dump_head(bvh: BVH, digits: int) -> str:
+    """The HIERARCHY and the MOTION block's two header lines."""
     sk = bvh.skeleton
     children: Dict[int, List[int]] = {j: [] for j in range(sk.n_joints)}
     for j in range(1, sk.n_joints):
@@ -904,20 +914,29 @@ def dumps(bvh: BVH, digits: int = 10) -> str:
             depth[c] = depth[j] + 1
             stack.append(c)
     out += ["MOTION", f"Frames: {bvh.n_frames}", f"Frame Time: {_fmt(bvh.frame_time, digits)}"]
-    head = "\n".join(out) + "\n"
-    T, C = bvh.motion.shape
+    return "\n".join(out) + "\n"
+
+
+def _motion_text(motion: np.ndarray, digits: int) -> bytes:
+    """The MOTION lines: a space between values, a line break after each frame. Where the
+    compiled kernels load (:func:`mocapbench.datasets._kernels.format_block_compiled`, the same
+    text; ``bench/test_bench_bvh.py::test_save`` times both), they write it."""
+    T, C = motion.shape
     if T == 0:
-        return head
+        return b""
     if C == 0:
-        return head + "\n" * T
+        return b"\n" * T
+    kernels = compiled.load(KERNELS) if T * C >= compiled.MIN_WORK else compiled.loaded(KERNELS)
+    text = kernels.format_block_compiled(motion, digits) if kernels is not None else None
+    if text is not None:
+        return text
     # One C-level formatting call for the whole block. A column that holds one value in every
     # frame (a joint's position channels that only repeat its OFFSET, in most exports) is
     # formatted once, into the line's template: the same text, half the calls on such files.
-    motion = bvh.motion
     fmt = f"%.{digits}g"
     constant = (motion.view(np.uint64) == motion[0].view(np.uint64)).all(axis=0)  # bit for bit: 0 vs -0
     row = " ".join((fmt % v).replace("%", "%%") if c else fmt for v, c in zip(motion[0].tolist(), constant)) + "\n"
-    return head + (row * T) % tuple(motion[:, ~constant].ravel().tolist())
+    return ((row * T) % tuple(motion[:, ~constant].ravel().tolist())).encode("ascii")
 
 
 def write_atomic(path, data: Union[str, bytes], overwrite: bool = False) -> Path:
@@ -930,4 +949,4 @@ def write_atomic(path, data: Union[str, bytes], overwrite: bool = False) -> Path
 
 def save(bvh: BVH, path, overwrite: bool = False, digits: int = 10) -> Path:
     """Write ``bvh`` to ``path`` (atomically; see :func:`write_atomic`)."""
-    return write_atomic(path, dumps(bvh, digits=digits), overwrite=overwrite)
+    return write_atomic(path, _dump_bytes(bvh, digits), overwrite=overwrite)

@@ -385,3 +385,52 @@ def test_a_file_s_motion_values_are_not_decoded_to_text(tmp_path, monkeypatch):
     monkeypatch.setattr(bvh, "_decode", lambda data: decoded.append(len(data)) or real(data))
     b = bvh.load(path)
     assert b.n_frames == 70 and len(decoded) == 1 and decoded[0] < path.stat().st_size / 4  # the header only
+
+
+# -- the compiled writer -----------------------------------------------------------------
+def _python_text(motion, digits):
+    fmt = f"%.{digits}g"
+    return "".join(" ".join(fmt % v for v in row) + "\n" for row in motion.tolist()).encode()
+
+
+def _awkward_values():
+    """Values where '%g' is easy to get wrong: halves that tie at each precision, the edges of
+    the fixed form (1e-4, 10**digits) and of rounding up to the next power of ten, signed
+    zeros, subnormals, the huge, the non-finite."""
+    rng = np.random.default_rng(7)
+    ties = ((np.arange(1, 400) + 0.5)[:, None] * 2.0 ** -np.arange(0, 6)[None, :]).ravel()
+    edges = [0.0, -0.0, 1e-4, 9.99999999995e-5, 0.00009999999999, 1e-5, 9.9999999996, 9.99999999949,
+             9999999999.4, 9999999999.6, 1e10, 1234567890.5, 1234567891.5, 0.1, 0.2, 0.3, 123.0, -0.5,
+             5e-324, 2.2250738585072014e-308, 1e-300, 1e22, 1e300, 1.7976931348623157e308,
+             np.nan, np.inf, -np.inf]
+    scaled = rng.normal(size=3000) * 10.0 ** rng.integers(-12, 18, 3000)
+    fixed = rng.integers(-10**7, 10**7, 3000) / 10.0 ** rng.integers(0, 9, 3000)  # a 6-digit file's kind
+    values = np.concatenate([ties, -ties, edges, scaled, fixed, np.nextafter(fixed, np.inf)])
+    return values[: len(values) // 9 * 9].reshape(-1, 9)
+
+
+@pytest.mark.parametrize("digits", [1, 2, 3, 6, 7, 10, 12, 15])
+def test_the_compiled_writer_gives_pythons_text_for_every_kind_of_value(digits):
+    motion = _awkward_values()
+    assert _kernels().format_block_compiled(motion, digits) == _python_text(motion, digits)
+
+
+def test_the_compiled_writer_leaves_precisions_it_cannot_round_exactly_to_python():
+    motion = _awkward_values()[:50]
+    assert _kernels().format_block_compiled(motion, 16) is None and _kernels().format_block_compiled(motion, 0) is None
+    sk = bvh.loads(cmu_style_bvh(n_frames=1)).skeleton
+    b = bvh.BVH(sk, np.resize(motion.ravel(), (30, sk.n_channels)), 1 / 120)
+    assert bvh.dumps(b, digits=17).endswith(_python_text(b.motion, 17).decode())
+
+
+def test_dumps_and_save_give_the_same_bytes_with_and_without_the_kernels(monkeypatch, tmp_path):
+    _kernels()
+    sk = bvh.loads(cmu_style_bvh(n_frames=1)).skeleton
+    motion = np.round(np.random.default_rng(3).normal(0, 40, (600, sk.n_channels)), 6)  # > MIN_WORK values
+    motion[:, 4] = -0.0
+    motion[7, 2] = 1e-7  # the scientific form
+    b = bvh.BVH(sk, motion, 1 / 120)
+    fast, path = bvh.dumps(b), bvh.save(b, tmp_path / "fast.bvh")
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    slow, again = bvh.dumps(b), bvh.save(b, tmp_path / "slow.bvh")
+    assert fast == slow and path.read_bytes() == again.read_bytes() == slow.encode()
