@@ -406,3 +406,71 @@ def fit_frames_compiled(local, targets, weights, topo, iterations, prior, alpha,
          np.ascontiguousarray(topo.offsets, dtype=np.float64), has_child, np.asarray(topo.leaves, np.int64),
          int(topo.root), *topo.kernel_tables, float(min_damping), float(atol) ** 2)
     return positions
+
+
+@numba.njit(**JIT)
+def _tracks(gram, y, weights, anchor, anchor_weight, out):
+    """Per joint j, the banded system ``(gram + diag(w_j + anchor_weight)) z = w_j y_j +
+    anchor_weight anchor_j`` solved into ``out[:, j]``: LAPACK's ``pbsv`` for a band of two
+    (``dpbtf2``'s column Cholesky, its reciprocal scaling and rank-one update, then the two
+    triangular solves with the transposed one's dot product as OpenBLAS sums it), each value
+    by the same operations, so scipy's ``solveh_banded`` values on OpenBLAS. Truly sequential over frames, so
+    the frames are the outer loop and the joints, independent, the inner one (their chains
+    of square roots and divisions overlap); the factor's column t and the forward solve's
+    frame t in one pass. Returns the first joint whose matrix is not positive definite, or -1."""
+    T, J = weights.shape
+    d0 = np.empty((T, J))
+    d1 = np.empty((T, J))
+    d2 = np.empty((T, J))
+    for t in range(T):
+        for j in range(J):
+            d0[t, j] = gram[0, t] + (weights[t, j] + anchor_weight)
+            d1[t, j] = gram[1, t]
+            d2[t, j] = gram[2, t]
+            for k in range(3):
+                out[t, j, k] = weights[t, j] * y[t, j, k] + anchor_weight * anchor[t, j, k]
+    for t in range(T):
+        for j in range(J):
+            if not d0[t, j] > 0.0:
+                return j
+            a = np.sqrt(d0[t, j])
+            d0[t, j] = a
+            r = 1.0 / a
+            if t + 1 < T:
+                l1 = d1[t, j] * r
+                d1[t, j] = l1
+                d0[t + 1, j] += l1 * -l1
+                if t + 2 < T:
+                    l2 = d2[t, j] * r
+                    d2[t, j] = l2
+                    d1[t + 1, j] += l2 * -l1
+                    d0[t + 2, j] += l2 * -l2
+            for k in range(3):  # L x = b, frame t
+                x = out[t, j, k] / a
+                out[t, j, k] = x
+                if t + 1 < T:
+                    out[t + 1, j, k] -= x * d1[t, j]
+                    if t + 2 < T:
+                        out[t + 2, j, k] -= x * d2[t, j]
+    for t in range(T - 1, -1, -1):  # L^T z = x
+        for j in range(J):
+            for k in range(3):
+                if t + 2 < T:  # minus the dot product, summed from the diagonal out
+                    out[t, j, k] -= d1[t, j] * out[t + 1, j, k] + d2[t, j] * out[t + 2, j, k]
+                elif t + 1 < T:
+                    out[t, j, k] -= d1[t, j] * out[t + 1, j, k]
+                out[t, j, k] /= d0[t, j]
+    return -1
+
+
+def tracks_compiled(gram: np.ndarray, y: np.ndarray, weights: np.ndarray, anchor: np.ndarray,
+                    anchor_weight: float) -> np.ndarray:
+    """``ik.temporal_track`` by :func:`_tracks`; ``gram`` the lower band (3, T) of
+    ``lam D^T D``."""
+    out = np.empty(y.shape)
+    bad = _tracks(np.ascontiguousarray(gram), np.ascontiguousarray(y, dtype=np.float64),
+                  np.ascontiguousarray(weights, dtype=np.float64), np.ascontiguousarray(anchor, dtype=np.float64),
+                  float(anchor_weight), out)
+    if bad >= 0:
+        raise np.linalg.LinAlgError(f"the track of joint {bad} is not positive definite")
+    return out

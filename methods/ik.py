@@ -53,6 +53,7 @@ from typing import Any, Dict, Optional
 import numpy as np
 from scipy.linalg import solveh_banded
 
+from mocapbench.compiled import MIN_WORK, load, loaded
 from mocapbench.errors import InputError
 
 from . import _ik_solver as solver
@@ -105,10 +106,15 @@ def temporal_track(y: np.ndarray, weights: np.ndarray, anchor: np.ndarray, lam: 
 
     Entries with w = 0 are filled by the smooth interpolation of their neighbours; the tiny
     anchor only matters for a joint that no frame observes. y, anchor: (T, J, 3); weights
-    (T, J). Loops over joints, not frames.
+    (T, J). Loops over joints, not frames; where the compiled kernels load
+    (:func:`mocapbench.methods._ik_kernels.tracks_compiled`), LAPACK's band Cholesky written
+    out over frames, without the copies per joint.
     """
     t, n = weights.shape
     gram = lam * second_difference_gram(t)
+    kernels = load(solver.KERNELS) if t * n >= MIN_WORK else loaded(solver.KERNELS)
+    if kernels is not None:  # the same solve, compiled (tests compare the two)
+        return kernels.tracks_compiled(gram, y, weights, anchor, anchor_weight)
     out = np.empty_like(y)
     for j in range(n):
         ab = gram.copy()

@@ -123,6 +123,42 @@ def test_temporal_track_equals_dense_least_squares_and_halves_at_the_cutoff():
     assert abs(ratio - 0.5) < 1e-3
 
 
+def _track_kernels():
+    from mocapbench import compiled
+
+    kernels = compiled.load(solver.KERNELS)
+    if kernels is None:
+        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+    return kernels
+
+
+@pytest.mark.parametrize("t", [1, 2, 3, 4, 9, 300, 5000])
+def test_the_compiled_track_solves_as_lapack_does(t, monkeypatch):
+    kernels = _track_kernels()
+    rng = np.random.default_rng(t)
+    y, anchor = rng.normal(size=(t, 5, 3)), rng.normal(size=(t, 5, 3))
+    w = rng.uniform(0, 1, (t, 5)) * (rng.random((t, 5)) > 0.2)
+    w[:, 3] = 0.0  # a joint no frame observes: the anchor alone
+    lam = smoothing_weight(5.0, FPS)
+    got = kernels.tracks_compiled(lam * second_difference_gram(t), y, w, anchor, 1e-6)
+    monkeypatch.setattr("mocapbench.methods.ik.load", lambda name: None)
+    monkeypatch.setattr("mocapbench.methods.ik.loaded", lambda name: None)
+    ref = temporal_track(y, w, anchor, lam)  # scipy's solveh_banded, joint by joint
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max()))
+
+
+def test_a_track_that_is_not_positive_definite_is_refused_by_both_paths(monkeypatch):
+    kernels = _track_kernels()
+    y, w = np.ones((6, 2, 3)), np.ones((6, 2))
+    w[:, 1] = 0.0  # no data, no anchor, no smoothing: a singular system
+    with pytest.raises(np.linalg.LinAlgError, match="joint 1"):
+        kernels.tracks_compiled(0.0 * second_difference_gram(6), y, w, y, 0.0)
+    monkeypatch.setattr("mocapbench.methods.ik.load", lambda name: None)
+    monkeypatch.setattr("mocapbench.methods.ik.loaded", lambda name: None)
+    with pytest.raises(np.linalg.LinAlgError):
+        temporal_track(y, w, y, 0.0, anchor_weight=0.0)
+
+
 def test_robust_weights_known_values():
     r = np.array([0.0, 0.01, 0.02, 0.04])
     np.testing.assert_allclose(robust_weights(r, 0.02, "huber"), [1.0, 1.0, 1.0, 0.5])
