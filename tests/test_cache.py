@@ -403,6 +403,10 @@ def test_a_network_method_fingerprints_its_model_and_training_modules_without_im
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
     assert out[0] == "False False"
     mods = set(out[1].split())
+    # the same in this process, where the leaderboard, torch and much else are imported
+    import mocapbench.leaderboard  # noqa: F401
+
+    assert mods == set(method_modules(create_method("hybrid-pca")))
     for part in ("_hybrid_model", "_gru_model", "_gru_train", "_checkpoint", "pca", "hybrid"):
         assert f"mocapbench.methods.{part}" in mods
     assert "mocapbench.methods.kalman" not in mods  # not every method: only what it uses

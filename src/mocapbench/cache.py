@@ -1,8 +1,10 @@
 """A content-addressed cache for fitted models and scored cells.
 
 A key is the SHA-256 of everything a result depends on (method, parameters, data, noise,
-seed) plus a fingerprint of the source code that computes it, so a changed method, metric,
-noise model or loader invalidates exactly what it touches.
+seed) plus a fingerprint of the source code that computes it: the files of every mocapbench
+module the method, metrics, noise models and loader use (:func:`module_closure`, read from the
+sources, imports inside functions and kernel modules named by string included), so a changed
+method, metric, noise model or loader invalidates exactly what it touches.
 
 Layout under the cache root: ``KIND/KEY.json`` for JSON records (scored cells, fit
 timings) and ``KIND/KEY.fit`` for fitted models. Every entry carries the SHA-256 of its
@@ -24,14 +26,11 @@ from __future__ import annotations
 
 import ast
 import hashlib
-import importlib
-import importlib.machinery
 import inspect
 import json
 import os
 import re
 import sys
-import types
 import warnings
 from pathlib import Path
 from typing import Any, Dict, Iterable, Optional, Tuple
@@ -62,33 +61,31 @@ def source_fingerprint(modules: Iterable[str]) -> str:
     return stable_hash(parts)
 
 
-def _package_path(name: str) -> Optional[list]:
+def _locate(name: str) -> Tuple[Optional[str], Optional[list]]:
+    """(source file, package path) of module ``name``, (None, None) where there is no such
+    module. A module not imported yet is found through its package's path and stays
+    unimported (it may import torch or numba)."""
     mod = sys.modules.get(name)
     if mod is not None:
-        return list(getattr(mod, "__path__", None) or []) or None
+        return getattr(mod, "__file__", None), list(getattr(mod, "__path__", None) or []) or None
     parent = name.rpartition(".")[0]
-    locations = _package_path(parent) if parent else None
+    locations = _locate(parent)[1] if parent else None
     if parent and not locations:
-        return None
-    spec = importlib.machinery.PathFinder.find_spec(name, locations)
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    return list(spec.submodule_search_locations)
+        return None, None  # the parent is a module, not a package: ``name`` is an attribute
+    spec = None
+    for finder in sys.meta_path:  # as the import system searches (an editable install's finder too)
+        find = getattr(finder, "find_spec", None)
+        spec = find(name, locations) if find is not None else None
+        if spec is not None:
+            break
+    if spec is None:
+        return None, None
+    return (spec.origin if spec.has_location else None), list(spec.submodule_search_locations or []) or None
 
 
 def module_file(name: str) -> Optional[str]:
-    """The source file of module ``name``, or None where there is no such module. A module not
-    imported yet is located through its package's path and stays unimported (it may import
-    torch or numba)."""
-    mod = sys.modules.get(name)
-    if mod is not None:
-        return getattr(mod, "__file__", None)
-    parent = name.rpartition(".")[0]
-    locations = _package_path(parent) if parent else None
-    if parent and not locations:
-        return None  # the parent is a module, not a package: ``name`` is an attribute
-    spec = importlib.machinery.PathFinder.find_spec(name, locations)
-    return spec.origin if spec is not None and spec.has_location else None
+    """The source file of module ``name`` (found without importing it), or None."""
+    return _locate(name)[0]
 
 
 def _within(name: str, root: str) -> bool:
@@ -107,7 +104,7 @@ def source_references(name: str, path: str, root: str = "mocapbench") -> set:
     except (OSError, SyntaxError, ValueError):
         return set()
     package = name if os.path.basename(path).startswith("__init__.") else name.rpartition(".")[0]
-    dotted = re.compile(re.escape(root) + r"(?:\.[A-Za-z_]\w*)*\Z")
+    dotted = re.compile(re.escape(root) + r"(?:\.[A-Za-z_]\w*)+\Z")  # a submodule, not the bare name
     out = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -132,10 +129,9 @@ def source_references(name: str, path: str, root: str = "mocapbench") -> set:
 
 def module_closure(names: Iterable[str], root: str = "mocapbench") -> list:
     """The named modules and every module under ``root`` they use, transitively: those their
-    sources import or name (:func:`source_references`) and, for a module imported already,
-    those its globals hold (modules, and functions or classes defined in another module).
-    Nothing is imported, so a module that imports torch inside a function is fingerprinted
-    without torch."""
+    sources import or name (:func:`source_references`). Read from the sources alone, so the
+    answer does not depend on what this process has imported, and nothing is imported: a
+    module that imports torch inside a function is fingerprinted without torch."""
     seen, todo = set(), list(names)
     while todo:
         name = todo.pop()
@@ -146,17 +142,6 @@ def module_closure(names: Iterable[str], root: str = "mocapbench") -> list:
             continue
         seen.add(name)
         todo.extend(source_references(name, path, root))
-        mod = sys.modules.get(name)
-        for value in vars(mod).values() if mod is not None else ():
-            if isinstance(value, types.ModuleType):
-                # A package holds every submodule imported so far, used by it or not; those
-                # it imports itself its source names.
-                if not value.__name__.startswith(name + "."):
-                    todo.append(value.__name__)
-            else:
-                owner = getattr(value, "__module__", None)
-                if isinstance(owner, str):
-                    todo.append(owner)
     return sorted(seen)
 
 
