@@ -414,7 +414,9 @@ def _tracks(gram, y, weights, anchor, anchor_weight, out):
     anchor_weight anchor_j`` solved into ``out[:, j]``: LAPACK's ``pbsv`` for a band of two
     (``dpbtf2``'s column Cholesky, its reciprocal scaling and rank-one update, then the two
     triangular solves with the transposed one's dot product as OpenBLAS sums it), each value
-    by the same operations, so scipy's ``solveh_banded`` values on OpenBLAS. Truly sequential over frames, so
+    by the same operations: scipy's ``solveh_banded`` values where OpenBLAS sums in that order,
+    and otherwise agreement to the system's conditioning (both backward stable; the dot
+    product's order depends on the CPU's OpenBLAS kernel). Truly sequential over frames, so
     the frames are the outer loop and the joints, independent, the inner one (their chains
     of square roots and divisions overlap); the factor's column t and the forward solve's
     frame t in one pass. Returns the first joint whose matrix is not positive definite, or -1."""

@@ -132,6 +132,17 @@ def _track_kernels():
     return kernels
 
 
+def _banded_residual(ab, x, b):
+    """Normwise backward error of ``A x = b``, ``A`` symmetric in lower band form ``ab``."""
+    ax = ab[0] * x
+    for k in range(1, ab.shape[0]):
+        ax[k:] += ab[k, : len(x) - k] * x[:-k]
+        ax[:-k] += ab[k, : len(x) - k] * x[k:]
+    norm_a = np.abs(ab[0]) + sum(np.pad(np.abs(ab[k, : len(x) - k]), (k, 0)) + np.pad(np.abs(ab[k, : len(x) - k]), (0, k))
+                                 for k in range(1, ab.shape[0]))
+    return np.abs(ax - b).max() / (norm_a.max() * np.abs(x).max() + np.abs(b).max())
+
+
 @pytest.mark.parametrize("t", [1, 2, 3, 4, 9, 300, 5000])
 def test_the_compiled_track_solves_as_lapack_does(t, monkeypatch):
     kernels = _track_kernels()
@@ -144,7 +155,19 @@ def test_the_compiled_track_solves_as_lapack_does(t, monkeypatch):
     monkeypatch.setattr("mocapbench.methods.ik.load", lambda name: None)
     monkeypatch.setattr("mocapbench.methods.ik.loaded", lambda name: None)
     ref = temporal_track(y, w, anchor, lam)  # scipy's solveh_banded, joint by joint
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max()))
+    # Both are backward stable: each solves its system to a few units of rounding.
+    for j in range(5):
+        ab = lam * second_difference_gram(t)
+        ab[0] += w[:, j] + 1e-6
+        rhs = w[:, j, None] * y[:, j] + 1e-6 * anchor[:, j]
+        for x in (got, ref):
+            assert max(_banded_residual(ab, x[:, j, c], rhs[:, c]) for c in range(3)) < 1e-14
+    # Forward, they agree to rounding where data conditions the system; the unobserved joint's
+    # system (smoothing plus the 1e-6 anchor) has a condition number near 1e9, and the two
+    # agree to that times the unit roundoff (the order of the sums differs between BLAS builds).
+    seen = [0, 1, 2, 4]
+    np.testing.assert_allclose(got[:, seen], ref[:, seen], rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max()))
+    np.testing.assert_allclose(got[:, 3], ref[:, 3], rtol=0, atol=1e-6 * max(1.0, np.abs(ref[:, 3]).max()))
 
 
 def test_a_track_that_is_not_positive_definite_is_refused_by_both_paths(monkeypatch):
