@@ -476,3 +476,214 @@ def tracks_compiled(gram: np.ndarray, y: np.ndarray, weights: np.ndarray, anchor
     if bad >= 0:
         raise np.linalg.LinAlgError(f"the track of joint {bad} is not positive definite")
     return out
+
+
+# -- the swing start: bones turned onto targets, top-down ---------------------------------------
+@numba.njit(**JIT)
+def _rotation_between_into(a0, a1, a2, b0, b1, b2, out):
+    """``_rotations.rotation_between`` of one pair of directions into out (3, 3), its steps
+    in scalars (the same rotation to rounding)."""
+    eps = 1e-12
+    na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    nb = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    ok = na > eps and nb > eps
+    if na > eps:
+        a0, a1, a2 = a0 / na, a1 / na, a2 / na
+    if nb > eps:
+        b0, b1, b2 = b0 / nb, b1 / nb, b2 / nb
+    x0, x1, x2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    sin = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    cos = a0 * b0 + a1 * b1 + a2 * b2
+    angle = np.arctan2(sin, cos)
+    if sin > eps:
+        x0, x1, x2 = x0 / sin, x1 / sin, x2 / sin
+    if sin <= 1e-9 and cos < 0:
+        # Any axis perpendicular to a: a crossed with the coordinate axis it is least aligned to.
+        k = 0
+        if abs(a1) < abs(a0):
+            k = 1
+        if abs(a2) < abs(a0 if k == 0 else a1):
+            k = 2
+        r0, r1, r2 = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
+        x0, x1, x2 = a1 * r2 - a2 * r1, a2 * r0 - a0 * r2, a0 * r1 - a1 * r0
+        norm = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        x0, x1, x2 = x0 / norm, x1 / norm, x2 / norm
+        angle = np.pi
+    scale = angle if ok else 0.0
+    w0, w1, w2 = x0 * scale, x1 * scale, x2 * scale
+    theta2 = w0 * w0 + w1 * w1 + w2 * w2
+    theta = np.sqrt(theta2)
+    if theta < 1e-4:
+        ea = 1.0 - theta2 / 6.0 + theta2 * theta2 / 120.0
+        eb = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
+    else:
+        ea = np.sin(theta) / theta
+        eb = (1.0 - np.cos(theta)) / (theta * theta)
+    # I + ea [w]x + eb [w]x^2, the square written out: [w]x^2 = w w^T - |w|^2 I.
+    out[0, 0] = 1.0 + eb * (-w2 * w2 - w1 * w1)
+    out[0, 1] = -ea * w2 + eb * (w1 * w0)
+    out[0, 2] = ea * w1 + eb * (w2 * w0)
+    out[1, 0] = ea * w2 + eb * (w0 * w1)
+    out[1, 1] = 1.0 + eb * (-w2 * w2 - w0 * w0)
+    out[1, 2] = -ea * w0 + eb * (w2 * w1)
+    out[2, 0] = -ea * w1 + eb * (w0 * w2)
+    out[2, 1] = ea * w0 + eb * (w1 * w2)
+    out[2, 2] = 1.0 + eb * (-w1 * w1 - w0 * w0)
+
+
+@numba.njit(**JIT)
+def _kabsch_into(h, a, v, u, vs, out):
+    """The rotation ``U diag(1, 1, d) V^T`` of ``h``'s singular value decomposition, ``d`` the
+    sign of ``det(U V^T)``: ``_rotations.kabsch`` of one 3x3 cross-covariance, by one-sided
+    Jacobi (columns orthogonalised by plane rotations until none is left to make, each
+    rotation accumulated in V), the third left vector the cross product of the first two
+    (unique all the same where h has rank 2); where h has rank 1 the
+    rotation is one of the many that fit, as LAPACK's is; h = 0 gives the identity. The same
+    rotation as LAPACK's SVD to rounding wherever the data determine it. a, v, u, vs (3, 3):
+    scratch."""
+    a[:] = h
+    v[:] = 0.0
+    v[0, 0], v[1, 1], v[2, 2] = 1.0, 1.0, 1.0
+    for _ in range(60):
+        turned = False
+        for pair in range(3):
+            p, q = (0, 1) if pair == 0 else ((0, 2) if pair == 1 else (1, 2))
+            alpha = a[0, p] * a[0, p] + a[1, p] * a[1, p] + a[2, p] * a[2, p]
+            beta = a[0, q] * a[0, q] + a[1, q] * a[1, q] + a[2, q] * a[2, q]
+            gamma = a[0, p] * a[0, q] + a[1, p] * a[1, q] + a[2, p] * a[2, q]
+            if abs(gamma) <= 1e-15 * np.sqrt(alpha * beta):  # orthogonal to rounding
+                continue
+            turned = True
+            zeta = (beta - alpha) / (2.0 * gamma)
+            t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+            c = 1.0 / np.sqrt(1.0 + t * t)
+            s = c * t
+            for i in range(3):
+                ap, aq = a[i, p], a[i, q]
+                a[i, p], a[i, q] = c * ap - s * aq, s * ap + c * aq
+                vp, vq = v[i, p], v[i, q]
+                v[i, p], v[i, q] = c * vp - s * vq, s * vp + c * vq
+        if not turned:
+            break
+    s0 = np.sqrt(a[0, 0] * a[0, 0] + a[1, 0] * a[1, 0] + a[2, 0] * a[2, 0])
+    s1 = np.sqrt(a[0, 1] * a[0, 1] + a[1, 1] * a[1, 1] + a[2, 1] * a[2, 1])
+    s2 = np.sqrt(a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2] + a[2, 2] * a[2, 2])
+    # The columns by singular value, largest first.
+    o0, o1, o2 = 0, 1, 2
+    sg0, sg1, sg2 = s0, s1, s2
+    if sg1 > sg0:
+        o0, o1, sg0, sg1 = o1, o0, sg1, sg0
+    if sg2 > sg1:
+        o1, o2, sg1, sg2 = o2, o1, sg2, sg1
+    if sg1 > sg0:
+        o0, o1, sg0, sg1 = o1, o0, sg1, sg0
+    if sg0 == 0.0:
+        out[:] = 0.0
+        out[0, 0], out[1, 1], out[2, 2] = 1.0, 1.0, 1.0
+        return
+    tiny = 1e-14 * sg0
+    for i in range(3):
+        u[i, 0] = a[i, o0] / sg0
+        u[i, 1] = a[i, o1] / sg1 if sg1 > tiny else 0.0
+        vs[i, 0], vs[i, 1], vs[i, 2] = v[i, o0], v[i, o1], v[i, o2]
+    if sg1 <= tiny:  # rank one: any unit vector perpendicular to the first
+        k = 0
+        if abs(u[1, 0]) < abs(u[0, 0]):
+            k = 1
+        if abs(u[2, 0]) < abs(u[k, 0]):
+            k = 2
+        e0, e1, e2 = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
+        p0, p1, p2 = u[1, 0] * e2 - u[2, 0] * e1, u[2, 0] * e0 - u[0, 0] * e2, u[0, 0] * e1 - u[1, 0] * e0
+        norm = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        u[0, 1], u[1, 1], u[2, 1] = p0 / norm, p1 / norm, p2 / norm
+    # The third left vector as the cross product of the first two (det U = 1): the direction
+    # of the smallest column is noise where h has rank 2, and d u3 v3^T is the same for
+    # either sign of u3, so d is the sign of det V alone.
+    u[0, 2] = u[1, 0] * u[2, 1] - u[2, 0] * u[1, 1]
+    u[1, 2] = u[2, 0] * u[0, 1] - u[0, 0] * u[2, 1]
+    u[2, 2] = u[0, 0] * u[1, 1] - u[1, 0] * u[0, 1]
+    det_v = (vs[0, 0] * (vs[1, 1] * vs[2, 2] - vs[1, 2] * vs[2, 1])
+             - vs[0, 1] * (vs[1, 0] * vs[2, 2] - vs[1, 2] * vs[2, 0])
+             + vs[0, 2] * (vs[1, 0] * vs[2, 1] - vs[1, 1] * vs[2, 0]))
+    d = 1.0 if det_v >= 0 else -1.0
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = u[r, 0] * vs[c, 0] + u[r, 1] * vs[c, 1] + d * u[r, 2] * vs[c, 2]
+
+
+@numba.njit(**JIT)
+def _swing(local, identity, targets, weights, parents, offsets, kid_ptr, kid_idx, from_fk, out):
+    """Per frame, joints in file order (parents first): each joint with kids (``kid_idx[
+    kid_ptr[j]:kid_ptr[j + 1]]``) turned by the rotation that takes its bones as ``local``
+    points them (in its parent's frame) onto the targets' bones, the smallest rotation for
+    one kid, the weighted Kabsch fit for several; a bone's target starts at the joint as the
+    turned skeleton places it (``from_fk``) or at the joint's own target. ``identity``: every
+    start is the identity (``local`` is not read). out (T, J, 3, 3)."""
+    n_t, n_j = out.shape[0], out.shape[1]
+    eye = np.eye(3)
+    glob = np.empty((n_j, 3, 3))
+    pos = np.zeros((n_j, 3))
+    turn = np.empty((3, 3))
+    h = np.empty((3, 3))
+    sa, sv, su, svs = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    cur = np.empty(3)
+    want = np.empty(3)
+    for t in range(n_t):
+        for j in range(n_j):
+            p = parents[j]
+            if p >= 0:
+                for a in range(3):
+                    pos[j, a] = pos[p, a] + glob[p, a, 0] * offsets[j, 0] + glob[p, a, 1] * offsets[j, 1] \
+                        + glob[p, a, 2] * offsets[j, 2]
+            else:
+                pos[j, 0], pos[j, 1], pos[j, 2] = 0.0, 0.0, 0.0
+            lj = eye if identity else local[t, j]
+            lo, hi = kid_ptr[j], kid_ptr[j + 1]
+            if hi > lo:
+                o0, o1, o2 = (pos[j, 0], pos[j, 1], pos[j, 2]) if from_fk else \
+                    (targets[t, j, 0], targets[t, j, 1], targets[t, j, 2])
+                h[:] = 0.0
+                for i in range(lo, hi):
+                    k = kid_idx[i]
+                    for a in range(3):
+                        cur[a] = lj[a, 0] * offsets[k, 0] + lj[a, 1] * offsets[k, 1] + lj[a, 2] * offsets[k, 2]
+                    d0, d1, d2 = targets[t, k, 0] - o0, targets[t, k, 1] - o1, targets[t, k, 2] - o2
+                    for a in range(3):
+                        want[a] = (glob[p, 0, a] * d0 + glob[p, 1, a] * d1 + glob[p, 2, a] * d2) if p >= 0 else \
+                            (d0 if a == 0 else (d1 if a == 1 else d2))
+                    if hi - lo == 1:
+                        _rotation_between_into(cur[0], cur[1], cur[2], want[0], want[1], want[2], turn)
+                    else:
+                        wk = weights[t, k]
+                        for r in range(3):
+                            for c in range(3):
+                                h[r, c] += wk * want[r] * cur[c]
+                if hi - lo > 1:
+                    _kabsch_into(h, sa, sv, su, svs, turn)
+                for r in range(3):
+                    for c in range(3):
+                        out[t, j, r, c] = turn[r, 0] * lj[0, c] + turn[r, 1] * lj[1, c] + turn[r, 2] * lj[2, c]
+            else:
+                out[t, j] = lj
+            oj = out[t, j]
+            for r in range(3):
+                for c in range(3):
+                    glob[j, r, c] = (glob[p, r, 0] * oj[0, c] + glob[p, r, 1] * oj[1, c] + glob[p, r, 2] * oj[2, c]) \
+                        if p >= 0 else oj[r, c]
+
+
+def swing_compiled(local, targets: np.ndarray, weights: np.ndarray, parents: np.ndarray,
+                   offsets: np.ndarray, kids: list, from_fk: bool) -> np.ndarray:
+    """:func:`_swing` on numpy inputs: local (T, J, 3, 3), or None for the identity start;
+    targets (T, J, 3); weights (T, J) (the Kabsch weights of each kid); ``kids[j]`` the bones
+    of joint j that are turned."""
+    ptr = np.zeros(len(parents) + 1, dtype=np.int64)
+    ptr[1:] = np.cumsum([len(k) for k in kids])
+    idx = np.concatenate([np.asarray(k, dtype=np.int64) for k in kids]) if ptr[-1] else np.zeros(0, np.int64)
+    t, n = np.shape(targets)[:2]
+    out = np.empty((t, n, 3, 3))
+    start = np.zeros((1, 1, 3, 3)) if local is None else np.ascontiguousarray(local, dtype=np.float64)
+    _swing(start, local is None, np.ascontiguousarray(targets, dtype=np.float64),
+           np.ascontiguousarray(weights, dtype=np.float64), np.asarray(parents, dtype=np.int64),
+           np.ascontiguousarray(offsets, dtype=np.float64), ptr, idx, bool(from_fk), out)
+    return out

@@ -264,16 +264,36 @@ def forward_kinematics(local: np.ndarray, topo: Topology) -> Tuple[np.ndarray, n
     return glob, pos
 
 
+def _bones(topo: Topology, s: int) -> np.ndarray:
+    """The children of solvable joint ``s`` at a distance from it (those a rotation points)."""
+    kids = topo.children[s]
+    return kids[np.linalg.norm(topo.offsets[kids], axis=1) > 1e-12]
+
+
 def analytic_init(targets: np.ndarray, weights: np.ndarray, topo: Topology) -> np.ndarray:
     """Local rotations from bone directions, top-down: a joint with one child gets the swing
     (the smallest rotation) from its rest bone direction to the target one, measured in its
     parent's frame, so its twist is zero; a joint with several children gets the weighted
-    Kabsch fit of its rest child offsets to the target child vectors. (T, J, 3, 3)."""
+    Kabsch fit of its rest child offsets to the target child vectors. Children at zero
+    distance point nowhere and are left out (a joint with one real bone among them gets its
+    swing, not one of the many fits of a rank-one Kabsch). (T, J, 3, 3).
+
+    A loop over joints, vectorised over frames; from :data:`mocapbench.compiled.MIN_WORK`
+    joint-frames the compiled kernel (:func:`mocapbench.methods._ik_kernels.swing_compiled`,
+    frame by frame, the same rotations to rounding) instead, without the temporaries."""
     t, n = targets.shape[:2]
+    kernels = load(KERNELS) if t * n >= MIN_WORK else None
+    if kernels is not None:
+        kids = [np.zeros(0, np.int64)] * n
+        for s, j in enumerate(topo.solvable):
+            kids[j] = _bones(topo, s)
+        return kernels.swing_compiled(None, targets,
+                                      np.asarray(weights, dtype=np.float64) + 1e-6, topo.parents, topo.offsets,
+                                      kids, from_fk=False)
     local = np.broadcast_to(np.eye(3), (t, n, 3, 3)).copy()
     glob = local.copy()
     for s, j in enumerate(topo.solvable):
-        kids = topo.children[s]
+        kids = _bones(topo, s)
         if len(kids) == 0:
             continue
         p = topo.parents[j]

@@ -7,8 +7,9 @@ with the paper noise (temporal track, robust reweighting, polish), the same per 
 as :data:`mocapbench.retarget.WRITER_IK`), and a plain solve on a random, fully observed
 80-joint tree whose scatters take the large-skeleton route (its positions only: the twists
 about its bones are set by the damping alone, and a change in the last bit of the input
-moves them by 1e-6, with either solver). Every output must agree to 1e-9 (metres; rotation
-entries; rotations of every 4th frame). Regenerate only on purpose, with the code whose
+moves them by 1e-6, with either solver). Every output of the numpy path must agree to 1e-9
+(metres; rotation entries; rotations of every 4th frame); the compiled path, whose start is
+computed differently in the last bits, to its measured change (:data:`COMPILED_TOL`). Regenerate only on purpose, with the code whose
 results are to be the reference::
 
     python tests/test_ik_reference.py --write
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mocapbench import compiled
 from mocapbench.datasets.registry import load_dataset
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.methods import _ik_solver as solver
@@ -31,6 +33,9 @@ from mocapbench.noise import corrupt
 
 REFERENCE = Path(__file__).parent / "data" / "ik_reference.npz"
 TOL = 1e-9
+#: The compiled path's largest change on these cases was 1.3e-7 (per-frame rotation
+#: entries), 4.7e-8 m (per-frame positions), 1.6e-8 in the rest (the comparison below).
+COMPILED_TOL = 5e-7
 THIN = 4  # rotations are kept for every 4th frame
 
 
@@ -93,15 +98,38 @@ def ref():
 
 @pytest.fixture(scope="module")
 def now(ref):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MOCAPBENCH_NUMBA", "0")
+        return compute(ref)
+
+
+@pytest.fixture(scope="module")
+def now_compiled(ref):
+    if compiled.load(solver.KERNELS) is None:
+        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
     return compute(ref)
 
 
-@pytest.mark.parametrize("key", ["ik_positions", "ik_rotations", "ik_weights", "frame_positions",
-                                 "frame_rotations", "writer_rotations", "writer_positions",
-                                 "tree_positions"])
+KEYS = ["ik_positions", "ik_rotations", "ik_weights", "frame_positions", "frame_rotations", "writer_rotations",
+        "writer_positions", "tree_positions"]
+
+
+@pytest.mark.parametrize("key", KEYS)
 def test_same_as_before(ref, now, key):
+    """The numpy path: the reference's values to 1e-9."""
     assert ref[key].shape == now[key].shape
     np.testing.assert_allclose(now[key], ref[key], rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("key", KEYS)
+def test_the_compiled_path_is_within_its_measured_change(ref, now_compiled, key):
+    """The compiled path: its start (``analytic_init``'s swing and Kabsch fit, by Jacobi
+    rather than LAPACK) differs from numpy's in the last bits, and the fit's stopping rule
+    (a relative gain below 1e-6) carries that to the weakly determined directions (the
+    twists of the per-frame solve above all); :data:`COMPILED_TOL` is that change, measured on
+    these cases, with a margin."""
+    assert ref[key].shape == now_compiled[key].shape
+    np.testing.assert_allclose(now_compiled[key], ref[key], rtol=0, atol=COMPILED_TOL)
 
 
 def test_reference_is_not_trivial(ref):

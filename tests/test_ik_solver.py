@@ -14,7 +14,7 @@ from mocapbench import compiled
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.datasets.synthetic import SyntheticDataset
 from mocapbench.methods import _ik_solver as solver
-from mocapbench.methods._rotations import exp_so3
+from mocapbench.methods._rotations import exp_so3, kabsch, rotation_between
 from mocapbench.methods.conformance import toy_skeleton
 from mocapbench.methods.ik import solve_ik
 
@@ -321,3 +321,96 @@ def test_a_frame_the_start_already_fits_leaves_after_one_step(path):
     assert np.abs(out[:6] - start[:6]).max() < 1e-12
     assert np.abs(pos - target).max() < 1e-6
     assert not np.array_equal(out[6:], start[6:])
+
+
+# -- the swing start (analytic_init, retarget.swing_towards) compiled -------------------------
+def _kernels_or_skip():
+    kernels = compiled.load(solver.KERNELS)
+    if kernels is None:
+        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+    return kernels
+
+
+def test_the_compiled_kabsch_is_lapacks_where_the_data_determine_it():
+    """Random cross-covariances (rank 3, some with det < 0: the reflection fix), rank 2 (the
+    missing left vector made up), a rotation times a diagonal (the answer known), and zero."""
+    kernels = _kernels_or_skip()
+    rng = np.random.default_rng(3)
+    scratch = [np.empty((3, 3)) for _ in range(4)]
+    out = np.empty((3, 3))
+    src = rng.normal(size=(400, 4, 3))
+    dst = rng.normal(size=(400, 4, 3))
+    src[200:, 3] = 0.0  # three vectors in 200 cases, coplanar in 100 of them: rank 2
+    src[300:, :, 2] = 0.0
+    w = rng.uniform(0.1, 1.0, (400, 4))
+    ref = kabsch(src, dst, w)
+    h = np.einsum("...n,...ni,...nj->...ij", w, dst, src)
+    assert (np.linalg.det(h) < 0).sum() > 100 and np.all(np.linalg.svd(h[300:])[1][:, 2] < 1e-12)
+    for k in range(400):
+        kernels._kabsch_into(h[k], *scratch, out)
+        np.testing.assert_allclose(out, ref[k], rtol=0, atol=1e-12)
+    truth = exp_so3(np.array([0.3, -1.2, 2.0]))
+    kernels._kabsch_into(truth @ np.diag([3.0, 2.0, 1.0]), *scratch, out)
+    np.testing.assert_allclose(out, truth, rtol=0, atol=1e-14)
+    kernels._kabsch_into(np.zeros((3, 3)), *scratch, out)
+    np.testing.assert_array_equal(out, np.eye(3))
+
+
+def test_the_compiled_rotation_between_is_the_numpy_one():
+    """Random pairs, parallel, opposite (the half turn about a perpendicular axis) and zero."""
+    kernels = _kernels_or_skip()
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(300, 3))
+    b = rng.normal(size=(300, 3))
+    b[100:150] = 2.0 * a[100:150]
+    b[150:200] = -0.5 * a[150:200]
+    a[200:210] = 0.0
+    b[210:220] = 0.0
+    a[220:230] = np.eye(3)[rng.integers(0, 3, 10)]
+    b[220:230] = -a[220:230]
+    ref = rotation_between(a, b)
+    out = np.empty((3, 3))
+    for k in range(300):
+        kernels._rotation_between_into(*a[k], *b[k], out)
+        np.testing.assert_allclose(out, ref[k], rtol=0, atol=1e-14)
+    assert np.allclose(ref[150:200] @ a[150:200, :, None], -a[150:200, :, None])
+
+
+@pytest.mark.parametrize("name", ["synthetic21", "tree15", "chain12", "random60"])
+def test_the_compiled_swing_starts_are_the_numpy_ones(name, monkeypatch):
+    """analytic_init and the writer's swing_towards, compiled and in numpy, on well-determined
+    targets (every kid weighted): the same rotations to rounding; zero-length bones (tree15's
+    random offsets, chain12's root) and joints with one or several kids among them."""
+    from mocapbench.retarget import swing_towards
+
+    _kernels_or_skip()
+    skeleton = random_tree(60, 9) if name == "random60" else SKELETONS[name]
+    offsets = np.array(skeleton.offsets)
+    if name == "tree15":
+        offsets[5] = 0.0  # a bone of zero length: it points nowhere
+        skeleton = Skeleton(skeleton.names, skeleton.parents, offsets, root=0)
+    topo = solver.Topology.of(skeleton)
+    rng = np.random.default_rng(12)
+    t, n = 40, skeleton.n_joints
+    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.5)
+    target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, 0.01, (t, n, 3))
+    weights = rng.uniform(0.5, 1.0, (t, n))
+    start = exp_so3(rng.normal(size=(t, n, 3)) * 0.3)
+    monkeypatch.setattr(solver, "MIN_WORK", 0)
+    monkeypatch.setattr("mocapbench.retarget.MIN_WORK", 0)
+    got = solver.analytic_init(target, weights, topo), swing_towards(start, target, skeleton)
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    ref = solver.analytic_init(target, weights, topo), swing_towards(start, target, skeleton)
+    for g, r in zip(got, ref):
+        np.testing.assert_allclose(g, r, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(np.swapaxes(g, -1, -2) @ g, np.broadcast_to(np.eye(3), g.shape), atol=1e-12)
+    # The start points single bones exactly at their targets (the swing's defining property).
+    glob, pos = solver.forward_kinematics(got[0], topo)
+    single = [j for s, j in enumerate(topo.solvable) if len(topo.children[s]) == 1
+              and np.linalg.norm(offsets[topo.children[s][0]]) > 0]
+    for j in single:
+        k = topo.children[list(topo.solvable).index(j)][0]
+        want = target[:, k] - target[:, j]
+        got_dir = np.einsum("tab,b->ta", glob[:, j], offsets[k])
+        cos = np.einsum("ta,ta->t", want, got_dir) / np.linalg.norm(want, axis=1) / np.linalg.norm(got_dir, axis=1)
+        np.testing.assert_allclose(cos, 1.0, atol=1e-12)

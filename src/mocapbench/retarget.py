@@ -31,12 +31,14 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from mocapbench.compiled import MIN_WORK, load
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.bvh_dataset import body_joints, reference_joint
 from mocapbench.datasets.capture import position_columns, rotation_columns, trajectory_carrier
 from mocapbench.datasets.kinematics import matrix_to_euler
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.methods._rotations import kabsch, rotation_between
+from mocapbench.methods._ik_solver import KERNELS as IK_KERNELS
 from mocapbench.methods.ik import solve_ik
 
 __all__ = ["WRITER_IK", "swing_towards", "positions_to_bvh"]
@@ -56,10 +58,17 @@ def swing_towards(local: np.ndarray, targets: np.ndarray, skeleton: Skeleton) ->
     the twist stays ``local``'s), one with several by the Kabsch rotation of its bones onto
     the targets. Zero-length bones point nowhere and leave their joint's rotation alone. The
     start of the IK that writes a file: close to the answer, so a few steps finish it. A loop
-    over joints, vectorised over frames."""
+    over joints, vectorised over frames; from :data:`mocapbench.compiled.MIN_WORK`
+    joint-frames the compiled kernel (:func:`mocapbench.methods._ik_kernels.swing_compiled`,
+    frame by frame, the same rotations to rounding) instead."""
     parents = np.asarray(skeleton.parents)
     offsets = np.asarray(skeleton.offsets, dtype=np.float64)
     t, n = targets.shape[:2]
+    bones = np.linalg.norm(offsets, axis=1) > 1e-12
+    kernels = load(IK_KERNELS) if t * n >= MIN_WORK else None
+    if kernels is not None:
+        kids = [np.flatnonzero((parents == j) & bones) for j in range(n)]
+        return kernels.swing_compiled(local, targets, np.ones((t, n)), parents, offsets, kids, from_fk=True)
     out = np.array(local, dtype=np.float64, copy=True)
     glob = np.empty_like(out)
     pos = np.zeros((t, n, 3))
@@ -67,7 +76,7 @@ def swing_towards(local: np.ndarray, targets: np.ndarray, skeleton: Skeleton) ->
     # rotation after the parent's own turn, so the swing and the FK share one pass.
     for j in range(n):  # parents come before children
         p = int(parents[j])
-        kids = np.flatnonzero((parents == j) & (np.linalg.norm(offsets, axis=1) > 1e-12))
+        kids = np.flatnonzero((parents == j) & bones)
         if kids.size:
             gp = glob[:, p] if p >= 0 else np.broadcast_to(np.eye(3), (t, 3, 3))
             cur = np.einsum("tab,cb->tca", out[:, j], offsets[kids])  # bones in the parent's frame
