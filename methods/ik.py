@@ -216,8 +216,12 @@ def solve_ik_full(
     def targets_of(weights, track):
         """Observations blended with the track; the track alone where nothing is trusted."""
         a = weights + kappa
-        blend = (weights[..., None] * y + kappa * track) / np.maximum(a, 1e-300)[..., None]
-        return np.where(a[..., None] > 1e-12, blend, track), a
+        blend = weights[..., None] * y  # (w y + kappa track) / a, in place: the same values
+        blend += kappa * track
+        blend /= np.maximum(a, 1e-300)[..., None]
+        untrusted = a <= 1e-12
+        blend[untrusted] = track[untrusted]
+        return blend, a
 
     if init_rotations is not None:
         local = np.array(init_rotations, dtype=np.float64, copy=True)
