@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -22,6 +24,34 @@ def test_every_command_has_help(command, capsys):
         main([command, "--help"])
     assert exc.value.code == 0
     assert "usage: mocapbench " + command in capsys.readouterr().out
+
+
+def _choices(parser):
+    return next(a for a in parser._actions if a.dest == "command").choices
+
+
+@pytest.mark.parametrize("command", _subcommands())
+def test_a_command_parses_alike_from_its_own_module(command):
+    """Where the command names its module, the parser built from that module alone gives
+    the command the options the full parser gives it; otherwise every command is there."""
+    full, own = _choices(build_parser()), _choices(build_parser(command))
+    assert command in own and set(own) <= set(full)
+
+    def options(p):
+        return sorted((tuple(a.option_strings), a.dest, repr(a.default), getattr(a.type, "__qualname__", str(a.type)),
+                       str(a.choices), a.help) for a in p._actions)
+
+    assert options(own[command]) == options(full[command])
+
+
+def test_a_command_imports_only_its_own_module():
+    """``mocapbench denoise`` does not import the live-stream or leaderboard code."""
+    code = ("import sys; from mocapbench.cli import build_parser; build_parser('denoise'); "
+            "print(sorted(m for m in ('mocapbench.live', 'mocapbench.leaderboard', 'mocapbench.cli.stream') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    assert len(_choices(build_parser("nosuch"))) == len(_subcommands())
 
 
 def test_list_with_wildcards(capsys):

@@ -14,7 +14,11 @@ from mocapbench import __version__
 from mocapbench.errors import MocapbenchError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: Optional[str] = None) -> argparse.ArgumentParser:
+    """The command's parser. With ``command`` the name of a module here (which registers the
+    subcommand of that name), only that module is imported: a command does not pay for the
+    others' imports (scipy.stats, LSL, the leaderboard); otherwise, as for ``--help`` or a
+    misspelt command, every subcommand."""
     parser = argparse.ArgumentParser(
         prog="mocapbench",
         description="Benchmark motion-capture denoisers on shared data, noise and metrics.",
@@ -22,11 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"mocapbench {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{__name__}.{info.name}")
-        module.register(sub)
+    names = sorted(i.name for i in pkgutil.iter_modules(__path__) if not i.name.startswith("_"))
+    for name in [command] if command in names else names:
+        importlib.import_module(f"{__name__}.{name}").register(sub)
     return parser
 
 
@@ -40,7 +42,8 @@ def _one_line_warning(command: str):
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    parser = build_parser()
+    given = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(given[0] if given and not given[0].startswith("-") else None)
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # to record how a result was made
     try:
