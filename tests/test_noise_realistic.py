@@ -234,6 +234,26 @@ def test_overlapping_swaps_are_a_permutation_of_the_rows():
     assert np.array_equal(s.noisy[:, 0], x[:, 0])
 
 
+def test_swaps_compose_in_the_pairs_order():
+    """The layered composition equals applying each pair's transposition in turn, in the pairs'
+    order (a float-free reference), with many overlapping pairs sharing joints."""
+    rng = np.random.default_rng(3)
+    skeleton = Skeleton(tuple(f"j{k}" for k in range(9)), np.arange(-1, 8), np.tile([0.0, 0.05, 0.0], (9, 1)),
+                        root=0)
+    x = np.cumsum(rng.normal(0, 0.01, (12, 50, 9, 3)), axis=1)  # 12 windows: pairs close in some only
+    swap = Swap(threshold=0.3, rate=3.0, median=0.4)
+    got = swap.swapped(x, skeleton, 30.0, np.random.default_rng(4))
+    pairs, close = swap.pairs(x, skeleton)
+    active = event_spans(np.random.default_rng(4), np.where(close, swap.rate, 0.0), 50, 30.0, swap.median,
+                         swap.sigma, swap.max_duration)
+    want = np.broadcast_to(np.arange(9), (12, 50, 9)).copy()
+    for p, (i, k) in enumerate(pairs):
+        for b, t in zip(*np.nonzero(active[:, p])):
+            want[b, t, i], want[b, t, k] = want[b, t, k], want[b, t, i]
+    np.testing.assert_array_equal(got, want)
+    assert len(pairs) > 10 and ((want != np.arange(9)).sum(axis=-1) >= 3).any()  # cycles of 3+ joints
+
+
 # -- spikes ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("fps", [30.0, 120.0])
 def test_spike_rate_and_magnitude(fps):

@@ -211,13 +211,22 @@ class Swap(_SecondsModel):
         rates = np.where(close, float(self.rate), 0.0)  # (B, P)
         active = event_spans(rng, rates, n_frames, fps, float(self.median), float(self.sigma),
                              float(self.max_duration))  # (B, P, T)
-        # One pair at a time (there are few); composing transpositions keeps perm a permutation.
-        for p, (i, k) in enumerate(pairs):
-            on = active[:, p]
-            if on.any():
-                pi, pk = perm[..., i].copy(), perm[..., k].copy()
-                perm[..., i] = np.where(on, pk, pi)
-                perm[..., k] = np.where(on, pi, pk)
+        # The transpositions compose in the pairs' order, which only matters between pairs that
+        # share a joint (disjoint ones commute): so the pairs go in layers of disjoint pairs,
+        # each after every earlier pair it shares a joint with, and a layer swaps at once.
+        used = np.flatnonzero(active.any(axis=(0, 2)))
+        last: dict = {}
+        layer = np.empty(len(used), dtype=np.int64)
+        for n, p in enumerate(used):
+            i, k = int(pairs[p, 0]), int(pairs[p, 1])
+            layer[n] = max(last.get(i, -1), last.get(k, -1)) + 1
+            last[i] = last[k] = int(layer[n])
+        for lv in range(int(layer.max(initial=-1)) + 1):
+            sel = used[layer == lv]
+            i, k, on = pairs[sel, 0], pairs[sel, 1], np.moveaxis(active[:, sel], 1, -1)  # on: (B, T, n)
+            pi, pk = perm[..., i], perm[..., k]
+            perm[..., i] = np.where(on, pk, pi)
+            perm[..., k] = np.where(on, pi, pk)
         return perm
 
     def _corrupt(self, x, skeleton, fps, rng):
