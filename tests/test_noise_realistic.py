@@ -10,6 +10,8 @@ from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.errors import InputError
 from mocapbench.methods.conformance import toy_clip, toy_skeleton
 from mocapbench.noise import NOISE, NoisySample, corrupt, create_noise
+from mocapbench import compiled
+from mocapbench.noise import realistic
 from mocapbench.noise.realistic import Gaps, Jitter, Mixed, Spikes, Swap, event_spans
 
 REALISTIC = ["gaps", "swap", "spikes", "jitter", "mixed"]
@@ -234,9 +236,15 @@ def test_overlapping_swaps_are_a_permutation_of_the_rows():
     assert np.array_equal(s.noisy[:, 0], x[:, 0])
 
 
-def test_swaps_compose_in_the_pairs_order():
-    """The layered composition equals applying each pair's transposition in turn, in the pairs'
-    order (a float-free reference), with many overlapping pairs sharing joints."""
+@pytest.mark.parametrize("path", ["numpy", "compiled"])
+def test_swaps_compose_in_the_pairs_order(path, monkeypatch):
+    """The layered numpy composition and the compiled one equal applying each pair's
+    transposition in turn, in the pairs' order (a float-free reference), with many
+    overlapping pairs sharing joints."""
+    if path == "numpy":
+        monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    elif compiled.load(realistic.KERNELS) is None:
+        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
     rng = np.random.default_rng(3)
     skeleton = Skeleton(tuple(f"j{k}" for k in range(9)), np.arange(-1, 8), np.tile([0.0, 0.05, 0.0], (9, 1)),
                         root=0)

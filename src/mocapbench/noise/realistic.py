@@ -30,12 +30,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from mocapbench.compiled import MIN_WORK, load, loaded
 from mocapbench.errors import InputError
 
 from mocapbench.validation import check_fps
 
 from . import NoiseModel, NoisySample, register_noise
 from .paper import as_generator, check_clip
+
+KERNELS = "mocapbench.noise._kernels"  # the swap's composition compiled (numba), loaded on first use
 
 
 class _SecondsModel(NoiseModel):
@@ -211,6 +214,10 @@ class Swap(_SecondsModel):
         rates = np.where(close, float(self.rate), 0.0)  # (B, P)
         active = event_spans(rng, rates, n_frames, fps, float(self.median), float(self.sigma),
                              float(self.max_duration))  # (B, P, T)
+        kernels = load(KERNELS) if active.size >= MIN_WORK else loaded(KERNELS)
+        if kernels is not None:
+            kernels.compose_swaps(perm, active, pairs)
+            return perm
         # The transpositions compose in the pairs' order, which only matters between pairs that
         # share a joint (disjoint ones commute): so the pairs go in layers of disjoint pairs,
         # each after every earlier pair it shares a joint with, and a layer swaps at once.
