@@ -38,7 +38,7 @@ from .representation import to_representation
 from .skeleton import Clip, Skeleton
 
 __all__ = [
-    "reference_joint", "body_joints", "canonical_offsets", "clip_from_bvh", "units_to_scale",
+    "reference_joint", "body_joints", "body_skeleton", "canonical_offsets", "clip_from_bvh", "units_to_scale",
     "detect_scale", "BVHDirDataset", "BandaiNamco1", "UNITS",
 ]
 
@@ -199,6 +199,18 @@ def _warn_scale(name: str, sk, offsets) -> float:
     return scale
 
 
+def body_skeleton(sk: bvhfile.BVHSkeleton, offsets: np.ndarray, scale: float) -> Skeleton:
+    """The benchmark skeleton of a BVH hierarchy's body: the reference joint and below,
+    re-indexed in file order (root 0), bones the ``offsets`` (J, 3, file units) times
+    ``scale`` (metres per unit), the root's zero (its place is the trajectory)."""
+    body = body_joints(sk, reference_joint(sk))
+    remap = {int(j): i for i, j in enumerate(body)}
+    parents = np.array([-1] + [remap[int(sk.parents[j])] for j in body[1:]], dtype=np.int64)
+    bones = np.asarray(offsets, dtype=np.float64)[body] * float(scale)
+    bones[0] = 0.0  # the root's place is the trajectory, not an offset (as in the representation)
+    return Skeleton(tuple(sk.names[j] for j in body), parents, bones, root=0)
+
+
 def clip_from_bvh(bvh: bvhfile.BVH, offsets: Optional[np.ndarray] = None, scale: Optional[float] = None,
                   name: Optional[str] = None) -> Clip:
     """A benchmark clip from a parsed BVH file (see the module docstring).
@@ -227,11 +239,7 @@ def clip_from_bvh(bvh: bvhfile.BVH, offsets: Optional[np.ndarray] = None, scale:
     trans[:, below] = offsets[below]
     world = bvh.positions(translations=trans)[:, body] * scale
 
-    remap = {int(j): i for i, j in enumerate(body)}
-    parents = np.array([-1] + [remap[int(sk.parents[j])] for j in below], dtype=np.int64)
-    bones = offsets[body] * scale
-    bones[0] = 0.0  # the root's place is the trajectory, not an offset (as in the representation)
-    skeleton = Skeleton(tuple(sk.names[j] for j in body), parents, bones, root=0)
+    skeleton = body_skeleton(sk, offsets, scale)
     clip = Clip(name, to_representation(world, 0), skeleton, bvh.fps, origin=world[0, 0] if len(world) else np.zeros(3),
                 source=str(bvh.path) if bvh.path is not None else None)
     clip.bvh = bvh

@@ -3,9 +3,9 @@ facts a writer needs to put positions back on it.
 
 :func:`load_capture` reads the file, its *body* (the reference joint of
 :func:`~mocapbench.datasets.bvh_dataset.reference_joint` and everything below it), its
-skeleton in the benchmark's terms (:func:`~mocapbench.datasets.bvh_dataset.clip_from_bvh`
-with the file's own hierarchy OFFSETs as the canonical ones, so bone lengths are the
-file's), its units (given, or detected from the body's size as the data sets do) and the
+skeleton in the benchmark's terms (:func:`~mocapbench.datasets.bvh_dataset.body_skeleton`,
+as :func:`~mocapbench.datasets.bvh_dataset.clip_from_bvh` builds it, with the file's own
+hierarchy OFFSETs as the canonical ones, so bone lengths are the file's), its units (given, or detected from the body's size as the data sets do) and the
 observed world positions: the file's own forward kinematics, position channels included
 (a file whose joints have per-frame position channels carries its noise there).
 
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
@@ -26,7 +25,7 @@ import numpy as np
 from mocapbench.errors import InputError
 
 from . import bvh as bvhfile
-from .bvh_dataset import body_joints, clip_from_bvh, detect_scale, reference_joint, units_to_scale
+from .bvh_dataset import body_joints, body_skeleton, detect_scale, reference_joint, units_to_scale
 from .skeleton import Skeleton
 
 __all__ = ["Capture", "load_capture", "reconstruction_error", "rotation_columns", "position_columns",
@@ -116,9 +115,8 @@ def load_capture(source: Union[str, os.PathLike, bvhfile.BVH], units=None) -> Ca
         unit_text = f"{unit} (detected)"
     else:
         unit_text = str(units) if isinstance(units, str) else f"{scale:g} m per unit"
-    clip = clip_from_bvh(b, offsets=offsets, scale=scale, name=Path(where).stem if where else "capture")
     world = b.positions()[:, body]
-    return Capture(b, body, clip.skeleton, offsets, float(scale), unit_text, world, notes)
+    return Capture(b, body, body_skeleton(b.skeleton, offsets, scale), offsets, float(scale), unit_text, world, notes)
 
 
 
@@ -152,10 +150,11 @@ def trajectory_carrier(sk: bvhfile.BVHSkeleton, ref: int) -> int:
 
 
 
-def reconstruction_error(b: bvhfile.BVH, target_body: np.ndarray, scale: float) -> Dict[str, float]:
+def reconstruction_error(b: Union[bvhfile.BVH, np.ndarray], target_body: np.ndarray, scale: float) -> Dict[str, float]:
     """Max and mean distance (mm) over body joints and frames between ``b``'s joint positions
-    and ``target_body`` (T, J_body, 3, file units)."""
-    body = body_joints(b.skeleton)
-    d = np.linalg.norm(b.positions()[:, body] - target_body, axis=-1) * (scale * 1000.0)
+    (a BVH, or its body joints' positions (T, J_body, 3) already computed) and ``target_body``
+    (T, J_body, 3, file units)."""
+    got = b.positions()[:, body_joints(b.skeleton)] if isinstance(b, bvhfile.BVH) else np.asarray(b)
+    d = np.linalg.norm(got - target_body, axis=-1) * (scale * 1000.0)
     return {"max": float(d.max()) if d.size else 0.0, "mean": float(d.mean()) if d.size else 0.0}
 

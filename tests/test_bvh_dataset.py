@@ -10,6 +10,7 @@ from mocapbench.datasets.bvh_dataset import (
     BandaiNamco1,
     BVHDirDataset,
     body_joints,
+    body_skeleton,
     canonical_offsets,
     clip_from_bvh,
     detect_scale,
@@ -259,3 +260,20 @@ def test_bandai_dataset(data_root):
     bones = np.linalg.norm(w[:, 1:] - w[:, clip.skeleton.parents[1:]], axis=-1)
     np.testing.assert_allclose(bones, np.broadcast_to(clip.skeleton.bone_lengths[1:], bones.shape), atol=1e-9)
     assert 1.2 < w[..., 1].max() - w[..., 1].min() < 2.0  # a person (feet to head joint), in metres
+
+
+def test_a_captures_skeleton_is_the_clips():
+    """load_capture builds the body's skeleton without the clip (no representation, no FK):
+    the same names, parents and bones as clip_from_bvh's, root bone zero."""
+    from mocapbench.datasets.capture import load_capture
+
+    b = cmu(n_frames=20)
+    offsets = b.skeleton.offsets * 1.0
+    clip = clip_from_bvh(b, offsets=offsets, scale=0.01)
+    got = body_skeleton(b.skeleton, offsets, 0.01)
+    assert got.names == clip.skeleton.names and got.root == 0
+    np.testing.assert_array_equal(got.parents, clip.skeleton.parents)
+    np.testing.assert_array_equal(got.offsets, clip.skeleton.offsets)
+    assert not got.offsets[0].any() and got.offsets[1:].any()
+    cap = load_capture(b, units="cm")
+    np.testing.assert_array_equal(cap.skeleton.offsets, clip_from_bvh(b, offsets=cap.offsets, scale=0.01).skeleton.offsets)

@@ -74,7 +74,8 @@ class Denoised:
     method's denoised world positions ``positions`` (T, J_body, 3, file units), the
     representation ``rep`` it returned, the ``masks`` of :func:`~mocapbench.missing.missing_masks` and the
     reconstruction ``error`` (mm) of the written text against ``positions``; ``seconds``: the
-    wall time of each stage (``missing``, ``method``, ``rotations``, ``text``)."""
+    wall time of each stage (``missing``, ``method``, ``rotations``, ``text``); ``written``:
+    the body's world positions (T, J_body, 3, file units) as the written text reads back."""
 
     capture: Capture
     bvh: bvhfile.BVH
@@ -85,6 +86,7 @@ class Denoised:
     error: Dict[str, float]
     notes: List[str]
     seconds: Dict[str, float]
+    written: np.ndarray
 
 
 def denoise_capture(capture: Capture, method, *, missing_zero: bool = False, detect: bool = True,
@@ -108,11 +110,11 @@ def denoise_capture(capture: Capture, method, *, missing_zero: bool = False, det
     b, info = positions_to_bvh(capture.bvh, positions, sk, capture.offsets, capture.scale)
     clock.lap("rotations")
     text = bvhfile.dumps(b, digits=digits)
-    written = bvhfile.loads(text, path="<output>")
+    written = bvhfile.loads(text, path="<output>").positions()[:, capture.body]
     error = reconstruction_error(written, positions, capture.scale)
     clock.lap("text")
     notes = list(capture.notes) + list(masks["notes"]) + list(info["notes"])
-    return Denoised(capture, b, text, positions, out, masks, error, notes, clock.seconds)
+    return Denoised(capture, b, text, positions, out, masks, error, notes, clock.seconds, written)
 
 
 class _Stages:

@@ -81,7 +81,7 @@ def _diagnose(result, args) -> Dict[str, Any]:
     """:func:`mocapbench.diagnostics.diagnose` of the input against what is written, in metres."""
     cap = result.capture
     before = cap.world * cap.scale
-    after = result.bvh.positions()[:, cap.body] * cap.scale
+    after = result.written * cap.scale  # the file as written, read back
     return diagnose(before, after, cap.skeleton.parents, cap.fps, cap.names, missing=result.masks["missing"],
                     cutoff_hz=args.jitter_cutoff, clean_tol_mm=args.clean_tol, root_tol_mm=args.root_tol)
 
@@ -91,8 +91,7 @@ def _report_text(path: Path, d: Dict[str, Any], summary: Dict[str, Any], result)
     if path.suffix.lower() == ".md":
         return report.markdown(d, meta)
     cap = result.capture
-    return report.html_report(d, meta, cap.world * cap.scale, result.bvh.positions()[:, cap.body] * cap.scale,
-                              cap.names)
+    return report.html_report(d, meta, cap.world * cap.scale, result.written * cap.scale, cap.names)
 
 
 def _check_units(path: Path, units) -> None:
