@@ -29,7 +29,7 @@ more than ``root_tol_mm`` changed where the performer went. Both raise a warning
 
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d
@@ -66,9 +66,10 @@ def bone_lengths(x: np.ndarray, parents: Sequence[int]) -> np.ndarray:
     return out
 
 
-def bone_spread(x: np.ndarray, parents: Sequence[int]) -> np.ndarray:
-    """(J,) standard deviation over frames of each joint's bone length (NaN for the root)."""
-    lengths = bone_lengths(x, parents)
+def bone_spread(x: np.ndarray, parents: Sequence[int], lengths: Optional[np.ndarray] = None) -> np.ndarray:
+    """(J,) standard deviation over frames of each joint's bone length (NaN for the root);
+    ``lengths``: ``x``'s :func:`bone_lengths` where the caller has them."""
+    lengths = bone_lengths(x, parents) if lengths is None else lengths
     out = np.full(x.shape[1], np.nan)
     child = ~np.isnan(lengths[0]) if len(lengths) else np.zeros(x.shape[1], dtype=bool)
     out[child] = lengths[:, child].std(axis=0)
@@ -125,25 +126,31 @@ def split_bands(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ):
     return x - high, high
 
 
-def jitter_rms(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ) -> np.ndarray:
-    """(J,) RMS (same unit as ``x``) of each joint's motion above ``cutoff_hz``."""
+def jitter_rms(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ, high: Optional[np.ndarray] = None) -> np.ndarray:
+    """(J,) RMS (same unit as ``x``) of each joint's motion above ``cutoff_hz``; ``high``:
+    ``split_bands(x)[1]`` where the caller has it."""
     if len(x) < 4:
         return np.zeros(x.shape[1])
-    high = split_bands(x, fps, cutoff_hz)[1]
+    high = split_bands(x, fps, cutoff_hz)[1] if high is None else high
     return np.sqrt((high ** 2).sum(axis=-1).mean(axis=0))
 
 
 def clean_looking(x: np.ndarray, parents: Sequence[int], fps: float, missing: Optional[np.ndarray] = None,
-                  speed_thr: Optional[np.ndarray] = None, accel_thr: Optional[np.ndarray] = None) -> np.ndarray:
-    """(T, J) joint-frames of the input that look clean (see the module docstring)."""
+                  speed_thr: Optional[np.ndarray] = None, accel_thr: Optional[np.ndarray] = None,
+                  flags: Optional[Tuple[np.ndarray, np.ndarray]] = None,
+                  lengths: Optional[np.ndarray] = None) -> np.ndarray:
+    """(T, J) joint-frames of the input that look clean (see the module docstring).
+    ``flags``: :func:`outlier_frames` of ``x`` and ``lengths``: its :func:`bone_lengths`,
+    where the caller has them already."""
     x = _check(x, "positions")
-    if speed_thr is None:
-        speed_thr = robust_threshold(speeds(x, fps), MIN_SPEED_MARGIN)
-    if accel_thr is None:
-        accel_thr = robust_threshold(accelerations(x, fps), MIN_ACCEL_MARGIN)
-    fast, jerk = outlier_frames(x, fps, speed_thr, accel_thr)
-    bad = fast | jerk
-    lengths = bone_lengths(x, parents)
+    if flags is None:
+        if speed_thr is None:
+            speed_thr = robust_threshold(speeds(x, fps), MIN_SPEED_MARGIN)
+        if accel_thr is None:
+            accel_thr = robust_threshold(accelerations(x, fps), MIN_ACCEL_MARGIN)
+        flags = outlier_frames(x, fps, speed_thr, accel_thr)
+    bad = flags[0] | flags[1]
+    lengths = bone_lengths(x, parents) if lengths is None else lengths
     child = np.flatnonzero(np.asarray(parents) >= 0)
     if len(lengths):
         own = lengths[:, child]
@@ -176,14 +183,18 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
         raise ValueError(f"{j} joints but {len(names)} names and {len(parents)} parents")
     speed_thr = robust_threshold(speeds(before, fps), MIN_SPEED_MARGIN)
     accel_thr = robust_threshold(accelerations(before, fps), MIN_ACCEL_MARGIN)
-    counts = {}
+    counts, flags = {}, {}
     for label, x in (("before", before), ("after", after)):
-        fast, jerk = outlier_frames(x, fps, speed_thr, accel_thr)
-        counts[label] = (fast.sum(axis=0), jerk.sum(axis=0))
-    spread = {"before": bone_spread(before, parents), "after": bone_spread(after, parents)}
-    jitter = {"before": jitter_rms(before, fps, cutoff_hz), "after": jitter_rms(after, fps, cutoff_hz)}
+        flags[label] = outlier_frames(x, fps, speed_thr, accel_thr)
+        counts[label] = (flags[label][0].sum(axis=0), flags[label][1].sum(axis=0))
+    lengths = {"before": bone_lengths(before, parents), "after": bone_lengths(after, parents)}
+    spread = {k: bone_spread(x, parents, lengths[k]) for k, x in (("before", before), ("after", after))}
+    high = {k: split_bands(x, fps, cutoff_hz)[1] for k, x in (("before", before), ("after", after))}
+    jitter = {k: jitter_rms(x, fps, cutoff_hz, high[k]) for k, x in (("before", before), ("after", after))}
     change = np.linalg.norm(after - before, axis=-1)  # (T, J) metres
-    motion = np.linalg.norm(split_bands(after - before, fps, cutoff_hz)[0], axis=-1)  # below the cut-off
+    # The change below the cut-off: split_bands is linear, so the low band of after - before
+    # is the difference of the two low bands.
+    motion = np.linalg.norm((after - high["after"]) - (before - high["before"]), axis=-1)
     worst = change.argmax(axis=0) if t else np.zeros(j, dtype=int)
 
     per_joint = []
@@ -202,7 +213,7 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
     per_frame = change.mean(axis=1) if t else np.zeros(0)
     order = np.argsort(-per_frame, kind="stable")[:top]
     flat_max = int(change.argmax()) if change.size else 0
-    clean = clean_looking(before, parents, fps, missing, speed_thr, accel_thr)
+    clean = clean_looking(before, parents, fps, missing, flags=flags["before"], lengths=lengths["before"])
     clean_change = float(change[clean].mean() * 1000) if clean.any() else None
     clean_motion = float(motion[clean].mean() * 1000) if clean.any() else None
     root_change = change[:, 0] * 1000
