@@ -178,3 +178,17 @@ def test_quiet_still_warns_on_stderr(tmp_path, capsys):
     lines = got.err.strip().splitlines()
     assert lines and all(line.startswith(f"mocapbench denoise: {src}: warning: ") for line in lines)
     assert any("changed the motion of clean-looking stretches" in line for line in lines)
+
+
+def test_the_change_below_the_cut_off_is_the_low_band_of_the_change():
+    """diagnose takes the low band of after - before as the difference of the two captures'
+    low bands (the band split is linear); it equals the split of the difference itself."""
+    rng = np.random.default_rng(2)
+    t, j, fps = 300, 4, 60.0
+    before = np.cumsum(rng.normal(0, 0.01, (t, j, 3)), axis=0)
+    after = before + 0.02 * np.sin(np.arange(t) / 9.0)[:, None, None] + rng.normal(0, 0.003, (t, j, 3))
+    d = dg.diagnose(before, after, [-1, 0, 1, 1], fps)
+    want = np.linalg.norm(dg.split_bands(after - before, fps, d["settings"]["cutoff_hz"])[0], axis=-1).mean(axis=0)
+    got = [row["motion_change_mm"] / 1000.0 for row in d["per_joint"]]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert 0.003 < min(got) < max(got) < 0.05  # the sine's 2 cm below the cut-off, the noise above it
