@@ -15,6 +15,7 @@ from mocapbench.datasets import kinematics
 from mocapbench.datasets.kinematics import euler_to_matrix, fk_columns_numpy, forward_kinematics
 from mocapbench.testing.bvh_samples import cmu_style_bvh
 from mocapbench.testing.kinematics import forward_kinematics_reference
+from mocapbench.testing.kernels import kernels_or_skip
 
 
 def bits(a):
@@ -35,10 +36,7 @@ def block_of(tokens, per_line):
 
 
 def _kernels():
-    k = compiled.load(bvh_numbers.KERNELS)
-    if k is None:
-        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
-    return k
+    return kernels_or_skip(bvh_numbers.KERNELS)
 
 
 def _compiled(data, n_frames, n_channels):

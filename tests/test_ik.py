@@ -23,6 +23,7 @@ from mocapbench.methods.ik import (
     solve_ik_full,
     temporal_track,
 )
+from mocapbench.testing.kernels import kernels_or_skip
 
 FPS = 30.0
 
@@ -124,12 +125,7 @@ def test_temporal_track_equals_dense_least_squares_and_halves_at_the_cutoff():
 
 
 def _track_kernels():
-    from mocapbench import compiled
-
-    kernels = compiled.load(solver.KERNELS)
-    if kernels is None:
-        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
-    return kernels
+    return kernels_or_skip(solver.KERNELS)
 
 
 def _banded_residual(ab, x, b):

@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocapbench import compiled
 from mocapbench.datasets.registry import load_dataset
 from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.methods import _ik_solver as solver
 from mocapbench.methods.ik import IK, solve_ik
 from mocapbench.methods._rotations import exp_so3
 from mocapbench.noise import corrupt
+from mocapbench.testing.kernels import kernels_or_skip
 
 REFERENCE = Path(__file__).parent / "data" / "ik_reference.npz"
 TOL = 1e-9
@@ -105,8 +105,7 @@ def now(ref):
 
 @pytest.fixture(scope="module")
 def now_compiled(ref):
-    if compiled.load(solver.KERNELS) is None:
-        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+    kernels_or_skip(solver.KERNELS)
     return compute(ref)
 
 

@@ -17,6 +17,7 @@ from mocapbench.methods import _ik_solver as solver
 from mocapbench.methods._rotations import exp_so3, kabsch, rotation_between
 from mocapbench.methods.conformance import toy_skeleton
 from mocapbench.methods.ik import solve_ik
+from mocapbench.testing.kernels import kernels_or_skip
 
 
 def chain_skeleton(n_joints: int, bone: float = 0.05) -> Skeleton:
@@ -49,8 +50,7 @@ def path(request, monkeypatch):
     if request.param == "numpy":
         monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
     else:
-        if compiled.load(solver.KERNELS) is None:
-            pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+        kernels_or_skip(solver.KERNELS)
         monkeypatch.setattr(solver, "MIN_WORK", 0)
     return request.param
 
@@ -148,9 +148,7 @@ def test_the_compiled_step_and_fit_are_the_numpy_ones(name, monkeypatch):
     machines' sin, cos and atan2 agree), on a body, a random tree and one whose levels have
     more parents than the numpy code sums by slices (its other summation route); with and
     without a prior, frames leaving the fit at different steps."""
-    kernels = compiled.load(solver.KERNELS)
-    if kernels is None:
-        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+    kernels = kernels_or_skip(solver.KERNELS)
     skeleton = random_tree(60, 9) if name == "random60" else SKELETONS[name]
     topo = solver.Topology.of(skeleton)
     rng = np.random.default_rng(11)
@@ -325,10 +323,7 @@ def test_a_frame_the_start_already_fits_leaves_after_one_step(path):
 
 # -- the swing start (analytic_init, retarget.swing_towards) compiled -------------------------
 def _kernels_or_skip():
-    kernels = compiled.load(solver.KERNELS)
-    if kernels is None:
-        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
-    return kernels
+    return kernels_or_skip(solver.KERNELS)
 
 
 def test_the_compiled_kabsch_is_lapacks_where_the_data_determine_it():

@@ -10,9 +10,9 @@ from mocapbench.datasets.skeleton import Skeleton
 from mocapbench.errors import InputError
 from mocapbench.methods.conformance import toy_clip, toy_skeleton
 from mocapbench.noise import NOISE, NoisySample, corrupt, create_noise
-from mocapbench import compiled
 from mocapbench.noise import realistic
 from mocapbench.noise.realistic import Gaps, Jitter, Mixed, Spikes, Swap, event_spans
+from mocapbench.testing.kernels import kernels_or_skip
 
 REALISTIC = ["gaps", "swap", "spikes", "jitter", "mixed"]
 
@@ -243,8 +243,8 @@ def test_swaps_compose_in_the_pairs_order(path, monkeypatch):
     overlapping pairs sharing joints."""
     if path == "numpy":
         monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
-    elif compiled.load(realistic.KERNELS) is None:
-        pytest.skip("no compiled kernels here (numba missing or MOCAPBENCH_NUMBA=0)")
+    else:
+        kernels_or_skip(realistic.KERNELS)
     rng = np.random.default_rng(3)
     skeleton = Skeleton(tuple(f"j{k}" for k in range(9)), np.arange(-1, 8), np.tile([0.0, 0.05, 0.0], (9, 1)),
                         root=0)
