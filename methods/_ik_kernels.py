@@ -193,6 +193,16 @@ def _steps(pos, weights, residual, diag, extra, has_extra, points, point_body, s
 
 
 @numba.njit(**JIT)
+def _rodrigues(theta2):
+    """``(sin(t) / t, (1 - cos(t)) / t^2)`` for ``t^2 = theta2``, by their series where t is
+    tiny, as ``_rotations.exp_so3`` has them: ``exp([w]x) = I + a [w]x + b [w]x^2``."""
+    theta = np.sqrt(theta2)
+    if theta < 1e-4:
+        return 1.0 - theta2 / 6.0 + theta2 * theta2 / 120.0, 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
+    return np.sin(theta) / theta, (1.0 - np.cos(theta)) / (theta * theta)
+
+
+@numba.njit(**JIT)
 def _fk_frame(local, parents, offsets, has_child, glob, pos):
     """One frame's forward kinematics: local (J, 3, 3) -> global rotations of the joints with
     children (and the root) and positions (J, 3), root at the origin, as ``_fk_soa`` with
@@ -333,13 +343,7 @@ def _fit(local, targets, weights, prior, has_prior, alpha, iterations, rtol, mu,
                 w1 = g[0, 1] * step[s, 0] + g[1, 1] * step[s, 1] + g[2, 1] * step[s, 2]
                 w2 = g[0, 2] * step[s, 0] + g[1, 2] * step[s, 1] + g[2, 2] * step[s, 2]
                 theta2 = w0 * w0 + w1 * w1 + w2 * w2
-                theta = np.sqrt(theta2)
-                if theta < 1e-4:
-                    ea = 1.0 - theta2 / 6.0 + theta2 * theta2 / 120.0
-                    eb = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
-                else:
-                    ea = np.sin(theta) / theta
-                    eb = (1.0 - np.cos(theta)) / (theta * theta)
+                ea, eb = _rodrigues(theta2)
                 ww = (w0, w1, w2)
                 for r in range(3):
                     bw = eb * ww[r]
@@ -512,13 +516,7 @@ def _rotation_between_into(a0, a1, a2, b0, b1, b2, out):
     scale = angle if ok else 0.0
     w0, w1, w2 = x0 * scale, x1 * scale, x2 * scale
     theta2 = w0 * w0 + w1 * w1 + w2 * w2
-    theta = np.sqrt(theta2)
-    if theta < 1e-4:
-        ea = 1.0 - theta2 / 6.0 + theta2 * theta2 / 120.0
-        eb = 0.5 - theta2 / 24.0 + theta2 * theta2 / 720.0
-    else:
-        ea = np.sin(theta) / theta
-        eb = (1.0 - np.cos(theta)) / (theta * theta)
+    ea, eb = _rodrigues(theta2)
     # I + ea [w]x + eb [w]x^2, the square written out: [w]x^2 = w w^T - |w|^2 I.
     out[0, 0] = 1.0 + eb * (-w2 * w2 - w1 * w1)
     out[0, 1] = -ea * w2 + eb * (w1 * w0)
