@@ -1,7 +1,8 @@
 """Frames per second of the PCA denoisers on a 20,000-frame, 21-joint clip.
 
 Run: ``python -m pytest bench/test_bench_pca.py --benchmark-only -q``. Each benchmark
-stores ``frames_per_s`` (from the mean round time) in its ``extra_info``. The methods are
+stores ``frames_per_s`` (from the mean round time, after one warm-up round that also pays
+numba's import and the compiled solve's load) in its ``extra_info``. The methods are
 fitted with fixed settings (no validation search) on synthetic motion of the same skeleton;
 the noise is the ``paper`` model when registered, else a stand-in of the same density.
 """
@@ -96,7 +97,8 @@ SETTINGS = {
 def test_denoise_frames_per_second(benchmark, name, clip_and_noise, train):
     clip, noisy, mask = clip_and_noise
     method = create_method(name, **SETTINGS[name]).fit(train)
-    out = benchmark.pedantic(method.denoise, args=(noisy, mask, clip.skeleton, FPS), rounds=3, iterations=1)
+    out = benchmark.pedantic(method.denoise, args=(noisy, mask, clip.skeleton, FPS), rounds=3, iterations=1,
+                             warmup_rounds=1)
     assert out.shape == noisy.shape and np.all(np.isfinite(out))
     benchmark.extra_info["frames"] = N_FRAMES
     benchmark.extra_info["frames_per_s"] = N_FRAMES / benchmark.stats.stats.mean

@@ -10,7 +10,9 @@ low-dimensional subspace of clean poses learnt in ``fit``.
     Huber or Tukey function of a scale in metres, so that a joint far from the subspace is
     down-weighted and rebuilt from the others. A ridge term (the components' Gaussian
     prior) keeps poses with few trusted joints near the data. All frames are solved at
-    once: per-frame normal equations (T, k, k), one batched solve per iteration.
+    once: per-frame normal equations (T, k, k) built by one product per iteration, each
+    solved by Cholesky in a compiled loop over frames (:mod:`mocapbench.methods._pca_kernels`;
+    numpy's batched LU where numba is absent).
 ``pca-window`` (offline)
     The same over windows of ``window`` consecutive poses flattened into one vector, applied
     in sliding windows whose reconstructions are overlap-added. On the Bandai-Namco data
@@ -49,6 +51,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from sklearn.decomposition import PCA
 
+from mocapbench.compiled import MIN_WORK, load, loaded
 from mocapbench.errors import InputError, MocapbenchError
 
 from .base import Method, register_method
@@ -62,6 +65,7 @@ TUKEY_CUTOFF = 3.0
 JITTER = 1e-12
 # Entries (rows x k x k) of the normal matrices :func:`robust_project` builds at once.
 PROJECT_BLOCK = 1 << 18
+KERNELS = "mocapbench.methods._pca_kernels"  # the normal equations' compiled solve (numba)
 
 
 # -- the robust projection -------------------------------------------------------------
@@ -111,18 +115,19 @@ def robust_project(
     xc = np.where(observed[..., None], x - mean, 0.0).reshape(n, 3 * u_count)
     flat_basis = np.ascontiguousarray(basis.reshape(3 * u_count, k))
     gram, full = subspace_grams(basis) if grams is None else grams
-    prior = JITTER * np.eye(k)
+    prior = np.full(k, JITTER)  # the prior's precision is diagonal
     if ridge > 0.0:
-        prior = prior + np.diag(ridge / np.maximum(np.asarray(variance, dtype=np.float64), 1e-300))
+        prior = prior + ridge / np.maximum(np.asarray(variance, dtype=np.float64), 1e-300)
     recon = np.empty((n, 3 * u_count))
     w = observed.astype(np.float64)
+    kernels = load(KERNELS) if n * k * k >= MIN_WORK else loaded(KERNELS)
     # Rows are independent: blocks whose normal matrices stay in cache (a whole long clip's
     # (N, k, k) would not fit in memory bandwidth, let alone cache).
     rows = max(64, PROJECT_BLOCK // (k * k))
     for lo in range(0, n, rows):
         hi = min(n, lo + rows)
         _irls_rows(xc[lo:hi], observed[lo:hi], w[lo:hi], recon[lo:hi], flat_basis, gram, full.ravel(), prior, scale,
-                   weight, n_iter, tol)
+                   weight, n_iter, tol, kernels)
     return recon.reshape(n, u_count, 3) + mean, w
 
 
@@ -139,21 +144,38 @@ def subspace_grams(basis: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return gram, full
 
 
-def _irls_rows(xc, observed, w, recon, flat_basis, gram, full, prior, scale, weight, n_iter, tol) -> None:
+def solve_normal(packed: np.ndarray, prior: np.ndarray, rhs: np.ndarray, full: np.ndarray, kernels=None) -> np.ndarray:
+    """Per row, z of ``(A + diag(prior)) z = rhs``: ``packed`` (N, m) the upper triangle of
+    each symmetric positive definite A as :func:`subspace_grams` orders it, ``full`` (k * k,)
+    the place in it of every entry. ``kernels``: :mod:`mocapbench.methods._pca_kernels`
+    (Cholesky per row), or None for numpy's batched LU; a row without a Cholesky factor is
+    solved by LU."""
+    k = rhs.shape[1]
+    if kernels is not None:
+        z, ok = kernels.spd_solve_packed(packed, prior, rhs)
+        if ok.all():
+            return z
+        rows = np.flatnonzero(~ok)
+    else:
+        z, rows = np.empty_like(rhs), slice(None)
+    a = np.take(packed[rows], full, axis=1).reshape(-1, k, k)  # the triangles, mirrored (C order)
+    a[:, np.arange(k), np.arange(k)] += prior
+    z[rows] = np.linalg.solve(a, rhs[rows][..., None])[..., 0]
+    return z
+
+
+def _irls_rows(xc, observed, w, recon, flat_basis, gram, full, prior, scale, weight, n_iter, tol, kernels) -> None:
     """IRLS for the rows of one block, in place: ``xc`` (N, 3U) centred points, ``w`` (N, U)
     starting weights, ``recon`` (N, 3U) receives the centred reconstruction; ``gram`` (U, m)
     holds the upper triangles of the per-unit Gram blocks, ``full`` (k * k,) the place in
-    that triangle of every entry of a block."""
-    k = flat_basis.shape[1]
+    that triangle of every entry of a block, ``prior`` (k,) the prior's diagonal precision."""
     u_count = w.shape[1]
     active = None  # None: every row (its weights changed since its last solve)
     for it in range(n_iter + 1):
         wa = w if active is None else w[active]
         xa = xc if active is None else xc[active]
-        a = np.take(wa @ gram, full, axis=1).reshape(-1, k, k)  # the triangles, mirrored (C order)
-        a += prior
         b = (np.repeat(wa, 3, axis=1) * xa) @ flat_basis
-        z = np.linalg.solve(a, b[..., None])[..., 0]
+        z = solve_normal(wa @ gram, prior, b, full, kernels)
         ra = z @ flat_basis.T
         if active is None:
             recon[:] = ra

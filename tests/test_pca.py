@@ -17,10 +17,13 @@ from mocapbench.methods.pca import (
     PCAWindowDenoiser,
     augmented_positions,
     clean_root_displacement,
+    KERNELS,
     robust_project,
     robust_weights,
+    solve_normal,
     subspace_grams,
 )
+from mocapbench.testing.kernels import kernels_or_skip
 from mocapbench.noise import NOISE, NoiseModel, NoisySample
 
 
@@ -168,6 +171,56 @@ def test_batched_irls_matches_a_per_frame_loop(weight):
     want = reference_irls(x, observed, mean, basis, 0.05, 4, weight)
     np.testing.assert_allclose(got, want, atol=1e-9)
 
+
+
+def _normal_systems(rng, n, k, units):
+    """Normal matrices of random weights on an orthonormal basis, as robust_project builds them."""
+    basis = np.linalg.qr(rng.normal(size=(3 * units, k)))[0].reshape(units, 3, k)
+    gram, full = subspace_grams(basis)
+    w = (rng.random((n, units)) > 0.1) * rng.uniform(0.05, 1.0, (n, units))
+    return w @ gram, full.ravel(), 1e-12 + 3e-4 / np.geomspace(1.0, 1e-4, k), rng.normal(size=(n, k))
+
+
+@pytest.mark.parametrize("k, units", [(1, 2), (5, 7), (32, 20), (96, 40)])
+def test_compiled_normal_solve_is_lapack_lu_to_rounding(k, units):
+    kernels = kernels_or_skip(KERNELS)
+    packed, full, prior, rhs = _normal_systems(np.random.default_rng(k), 50, k, units)
+    a = np.take(packed, full, axis=1).reshape(-1, k, k) + np.diag(prior)
+    want = np.linalg.solve(a, rhs[..., None])[..., 0]
+    got, ok = kernels.spd_solve_packed(packed, prior, rhs)
+    assert ok.all()
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+    np.testing.assert_array_equal(solve_normal(packed, prior, rhs, full, None), want)  # the numpy path is LU
+
+
+def test_a_row_without_cholesky_factor_is_solved_by_lu():
+    kernels = kernels_or_skip(KERNELS)
+    packed, full, prior, rhs = _normal_systems(np.random.default_rng(3), 6, 4, 5)
+    upper = np.triu_indices(4)
+    packed[2] = -np.eye(4)[upper]  # negative definite: no Cholesky factor, LU solves it
+    _, ok = kernels.spd_solve_packed(packed, prior, rhs)
+    assert ok.tolist() == [True, True, False, True, True, True]
+    got = solve_normal(packed, prior, rhs, full, kernels)
+    np.testing.assert_allclose(got[2], rhs[2] / (prior - 1.0), rtol=1e-14)
+    lu = solve_normal(packed, prior, rhs, full, None)
+    np.testing.assert_allclose(got, lu, rtol=0, atol=1e-12 * np.abs(lu).max())
+
+
+def test_projection_is_the_same_with_the_kernels_off(monkeypatch):
+    kernels_or_skip(KERNELS)
+    rng = np.random.default_rng(12)
+    u, k, n = 30, 24, 400  # n k^2 above MIN_WORK: the compiled solve is taken
+    basis = np.linalg.qr(rng.normal(size=(3 * u, k)))[0].reshape(u, 3, k)
+    mean = rng.normal(0, 0.3, (u, 3))
+    x = mean + np.einsum("uck,nk->nuc", basis, rng.normal(0, 0.3, (n, k))) + rng.normal(0, 0.02, (n, u, 3))
+    x[::7, 4] += 0.3
+    observed = rng.random((n, u)) > 0.1
+    opts = dict(scale=0.05, weight="huber", n_iter=3, ridge=1e-3, variance=np.geomspace(1.0, 1e-3, k))
+    fast = robust_project(x, observed, mean, basis, **opts)
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    slow = robust_project(x, observed, mean, basis, **opts)
+    np.testing.assert_allclose(fast[0], slow[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast[1], slow[1], rtol=0, atol=1e-12)
 
 def test_ridge_is_the_gaussian_map_estimate():
     """With ridge s2 the fit is the posterior mean of z ~ N(0, diag(var)) given the observed
