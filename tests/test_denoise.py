@@ -433,6 +433,41 @@ def test_directory_run_carries_on_past_a_bad_file(cmu6, tmp_path, capsys):
     assert [("error" in f) for f in doc["files"]] == [False, True, False]
 
 
+
+def _without_times(doc):
+    """A --json summary less what differs from run to run (wall times, the output folder)."""
+    if isinstance(doc, dict):
+        return {k: _without_times(v) for k, v in doc.items() if k not in ("wall_time_s", "seconds", "output", "sidecar",
+                                                                           "positions")}
+    if isinstance(doc, list):
+        return [_without_times(v) for v in doc]
+    return doc
+
+
+def test_jobs_give_the_files_and_summaries_of_a_serial_run(cmu6, tmp_path, capsys):
+    src = tmp_path / "in"
+    (src / "sub").mkdir(parents=True)
+    for name in ("a", "b", "sub/c"):
+        (src / f"{name}.bvh").write_bytes(cmu6.noisy_path.read_bytes())
+    (src / "bad.bvh").write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n")
+    docs = {}
+    for jobs in (1, 2):
+        out = tmp_path / f"out{jobs}"
+        rc = main(["denoise", str(src), "-m", "kalman+ik", "-o", str(out), "--missing-zero", "--json",
+                   "--jobs", str(jobs), "--positions", "npy"])
+        docs[jobs] = json.loads(capsys.readouterr().out)
+        assert rc == 1 and docs[jobs]["failed"] == 1
+    assert [f["input"] for f in docs[2]["files"]] == [f["input"] for f in docs[1]["files"]]  # input order
+    assert "error" in docs[2]["files"][2] and "bad.bvh" in docs[2]["files"][2]["input"]
+    assert _without_times(docs[2]) == _without_times(docs[1])
+    for name in ("a", "b", "sub/c"):
+        assert (tmp_path / "out2" / f"{name}.bvh").read_bytes() == (tmp_path / "out1" / f"{name}.bvh").read_bytes()
+        np.testing.assert_array_equal(np.load(tmp_path / "out2" / f"{name}.npy"),
+                                      np.load(tmp_path / "out1" / f"{name}.npy"))
+    with pytest.raises(SystemExit) as exc:
+        main(["denoise", str(src), "-m", "identity", "-o", str(tmp_path / "o3"), "--jobs", "0"])
+    assert exc.value.code == 2 and "--jobs/-j: 0 is too small: at least 1" in capsys.readouterr().err
+
 def test_several_files_go_to_a_folder(cmu6, tmp_path):
     a, b = tmp_path / "x.bvh", tmp_path / "y.bvh"
     a.write_bytes(cmu6.noisy_path.read_bytes())

@@ -12,7 +12,9 @@ Methods that learn from data are fitted on a data set's train/validation splits
 documented defaults unless ``--dataset`` is given to tune them. Outputs are written through a
 temporary file and a rename; an existing one is replaced only with ``--force``, the input
 never. With several inputs or a folder, ``-o`` is a folder: each file is reported, a bad file
-is skipped, and the exit status is 1 if any failed.
+is skipped, and the exit status is 1 if any failed; ``--jobs N`` denoises N files at a time in
+worker processes (the method is fitted once, here, and sent to them), the summaries printed
+in input order once all are done.
 
 A capture has no ground truth, so the summary compares the output with the input
 (mocapbench/diagnostics.py): how far the method moved each joint and the root, and how the
@@ -25,9 +27,11 @@ the per-joint table, and in HTML the per-joint plots, before and after.
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
@@ -37,9 +41,11 @@ from mocapbench import io as outio
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.diagnostics import CLEAN_TOL_MM, CUTOFF_HZ, ROOT_TOL_MM, diagnose
 from mocapbench.errors import MocapbenchError
+from mocapbench.executors import ProcessExecutor
 from mocapbench.units import check_units, parse_units
 
-from ._common import add_data_option, add_param_option, apply_data_option, parse_params, print_json, seed_type
+from ._common import (MAX_WORKERS, WHY_WORKERS, add_data_option, add_param_option, apply_data_option, count,
+                      parse_params, print_json, seed_type)
 
 POSITION_FORMATS = (".npy", ".csv")
 REPORT_FORMATS = (".html", ".md")
@@ -160,6 +166,72 @@ def collect_inputs(inputs: Sequence[Union[str, os.PathLike]]) -> Tuple[List[Tupl
     return out, multi
 
 
+@dataclass(frozen=True)
+class _Job:
+    """One input and the output it becomes."""
+
+    path: Path
+    rel: Path
+    target: Path
+
+
+@dataclass(frozen=True)
+class _Shared:
+    """What every file's run shares (sent once per worker process with ``--jobs``)."""
+
+    args: argparse.Namespace
+    method: Any
+    shown: Dict[str, Any]
+    fit: Any
+    multi: bool
+    protect: List[Path]
+    options: Dict[str, Any]
+
+
+def _denoise_one(job: _Job, shared: _Shared, capture=None) -> Dict[str, Any]:
+    """Denoise one file: its summary, diagnostics included, or, with several inputs, an entry
+    ``{"input", "output", "error"}`` for a file that failed (a single input raises)."""
+    args, target = shared.args, job.target
+    try:
+        outio.ensure_dir(target.parent)
+        positions = _positions_for(args.positions, target, shared.multi)
+        report_path = _report_for(args.report, target, shared.multi)
+        if report_path is not None and report_path.exists() and not args.force:
+            raise MocapbenchError(f"{report_path} already exists; pass --force to replace it")
+        if shared.multi:
+            _check_units(job.path, args.units)
+        kept: Dict[str, Any] = {}
+        s = dn.denoise_file(job.path, target, shared.method, args.method, params=shared.shown, fit=shared.fit,
+                            positions=positions, capture=capture, protect=shared.protect,
+                            on_result=lambda r: kept.update(result=r), **shared.options)
+        d = _diagnose(kept["result"], args)
+        s["diagnostics"] = d
+        if report_path is not None:
+            outio.write_atomic(report_path, _report_text(report_path, d, s, kept["result"]), overwrite=args.force)
+            s["report"] = str(report_path)
+        return s
+    except Exception as exc:  # noqa: BLE001 - a directory run carries on past a bad file
+        if not shared.multi:
+            raise
+        message = str(exc) if isinstance(exc, MocapbenchError) else f"{type(exc).__name__}: {exc}"
+        return {"input": str(job.path), "output": str(target), "error": message}
+
+
+def _show(job: _Job, s: Dict[str, Any], args) -> None:
+    """Print one file's outcome as the options ask (errors always, on stderr)."""
+    if "error" in s:
+        print(f"mocapbench denoise: {job.path}: error: {s['error']}", file=sys.stderr)
+        return
+    d = s["diagnostics"]
+    if not args.json and not args.quiet:
+        print("\n".join([format_summary(s)] + report.summary_lines(d)
+                        + [f"  warning     {w}" for w in d["warnings"]]
+                        + ([f"  report      {s['report']}"] if s.get("report") else [])))
+    elif args.quiet:
+        for w in d["warnings"]:
+            print(f"mocapbench denoise: {job.path}: warning: {w}", file=sys.stderr)
+
+
 def run(args) -> int:
     apply_data_option(args)
     params = parse_params(args.param)
@@ -197,44 +269,22 @@ def run(args) -> int:
     if args.checkpoint:
         shown["checkpoint"] = args.checkpoint
 
+    jobs = [_Job(path, rel, (out / rel).with_suffix(".bvh") if out_is_dir else out) for path, rel in inputs]
+    shared = _Shared(args, method, shown, fit, multi, [q for q, _ in inputs], options)
     summaries: List[Dict[str, Any]] = []
-    failed = 0
-    for path, rel in inputs:
-        target = (out / rel).with_suffix(".bvh") if out_is_dir else out
-        try:
-            outio.ensure_dir(target.parent)
-            positions = _positions_for(args.positions, target, multi)
-            report_path = _report_for(args.report, target, multi)
-            if report_path is not None and report_path.exists() and not args.force:
-                raise MocapbenchError(f"{report_path} already exists; pass --force to replace it")
-            if multi:
-                _check_units(path, args.units)
-            kept: Dict[str, Any] = {}
-            s = dn.denoise_file(path, target, method, args.method, params=shown, fit=fit, positions=positions,
-                                capture=first if first is not None and not multi else None,
-                                protect=[q for q, _ in inputs], on_result=lambda r: kept.update(result=r),
-                                **options)
-            d = _diagnose(kept["result"], args)
-            s["diagnostics"] = d
-            if report_path is not None:
-                outio.write_atomic(report_path, _report_text(report_path, d, s, kept["result"]), overwrite=args.force)
-                s["report"] = str(report_path)
-        except Exception as exc:  # noqa: BLE001 - a directory run carries on past a bad file
-            if not multi:
-                raise
-            failed += 1
-            message = str(exc) if isinstance(exc, MocapbenchError) else f"{type(exc).__name__}: {exc}"
-            print(f"mocapbench denoise: {path}: error: {message}", file=sys.stderr)
-            summaries.append({"input": str(path), "output": str(target), "error": message})
-            continue
-        summaries.append(s)
-        if not args.json and not args.quiet:
-            print("\n".join([format_summary(s)] + report.summary_lines(d)
-                            + [f"  warning     {w}" for w in d["warnings"]]
-                            + ([f"  report      {s['report']}"] if s.get("report") else [])))
-        elif args.quiet:
-            for w in d["warnings"]:
-                print(f"mocapbench denoise: {path}: warning: {w}", file=sys.stderr)
+    if multi and args.jobs > 1:
+        with ProcessExecutor(min(args.jobs, len(jobs))) as ex:
+            done = ex.map_progress(functools.partial(_denoise_one, shared=shared), jobs, desc="denoise",
+                                   progress=not (args.quiet or args.json))
+        for job, s in zip(jobs, done):
+            _show(job, s, args)
+            summaries.append(s)
+    else:
+        for job in jobs:
+            s = _denoise_one(job, shared, capture=first if not multi else None)
+            _show(job, s, args)
+            summaries.append(s)
+    failed = sum("error" in s for s in summaries)
     if args.json:
         print_json(summaries[0] if not multi else {"files": summaries, "failed": failed})
     elif multi and not args.quiet:
@@ -285,6 +335,8 @@ def register(sub) -> None:
                    help="warn when the root moved more than this (default: %(default)s mm)")
     p.add_argument("--jitter-cutoff", type=float, default=CUTOFF_HZ, metavar="HZ",
                    help="motion above this frequency counts as jitter in the summary (default: %(default)s Hz)")
+    p.add_argument("--jobs", "-j", type=count(1, MAX_WORKERS, WHY_WORKERS), default=1, metavar="N",
+                   help="with several inputs, denoise N files at a time in worker processes (default: 1)")
     p.add_argument("--force", action="store_true", help="replace existing outputs (never the input)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("-q", "--quiet", action="store_true",
