@@ -8,7 +8,10 @@ is not installed or ``MOCAPBENCH_NUMBA=0`` is set; every caller keeps its numpy 
 case, and the tests compare the two. numba is imported on the first load only, so importing the
 package costs nothing, and work too small to repay that import keeps to numpy
 (:data:`MIN_WORK`) unless the kernels are loaded already (:func:`loaded`): then even a small
-job takes them, the import being paid.
+job takes them, the import being paid. That is for kernels that give numpy's bits; one that
+agrees with numpy to rounding only (the IK start, the PCA solve, the Kalman recursions)
+chooses by the work's size alone, so that a result never depends on what the process ran
+before.
 """
 
 from __future__ import annotations
