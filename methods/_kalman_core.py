@@ -28,7 +28,9 @@ Three ways to run the same filter:
   recursion with known coefficients, solved exactly by :func:`linear_scan` (chunks stepped
   at once from zero, then corrected by their true starts); the RTS smoother's backward pass
   is such a linear recursion too, whatever the forward pass.
-* With the gate the time recursion is sequential. It runs through :func:`chunked_scan`, which
+* With the gate the time recursion is sequential. Where the compiled kernels load it runs
+  so, frame after frame (:mod:`mocapbench.methods._kalman_kernels`, which also runs
+  :func:`linear_scan`'s recursions and the smoother's backward pass); in numpy it runs through :func:`chunked_scan`, which
   cuts time into chunks and steps all chunks at once: each chunk starts from a guess, then
   from the end of the chunk before it, and stops where its state merges with the first
   round's (to :data:`RTOL`); a Kalman filter forgets its start exponentially, so that takes a
@@ -64,6 +66,7 @@ import numpy as np
 from scipy import linalg, signal, stats
 from threadpoolctl import ThreadpoolController
 
+from mocapbench.compiled import MIN_WORK, load
 from mocapbench.errors import InputError
 
 #: state dimension of each model (position and its derivatives)
@@ -81,6 +84,10 @@ DIFF_AUTOCOV = {"cv": (2.0 / 3.0, 1.0 / 6.0), "ca": (11.0 / 20.0, 13.0 / 60.0, 1
 PRIOR_STD = (10.0, 10.0, 100.0)
 
 RTOL = 1e-14  # chunk boundaries match when their states agree to this (relative)
+# The recursions as compiled loops (numba), taken from MIN_WORK joint-frames whatever the process
+# loaded before: they agree with the numpy code to rounding, not to the bit, so the choice
+# depends on the input's size alone and a result does not depend on what ran earlier.
+KERNELS = "mocapbench.methods._kalman_kernels"
 
 
 def state_dim(model: str) -> int:
@@ -348,6 +355,12 @@ def init_from_lags(model: str, dt: float) -> np.ndarray:
     return np.linalg.inv(V)
 
 
+def _reinit_cov(mod: _Model, L: np.ndarray) -> np.ndarray:
+    """(J, n*n) covariance of a track re-initialised from its last n measurements: the
+    measurement noise through ``L`` (:func:`init_from_lags`) plus the motion over one step."""
+    return (mod.R[:, None, None] * (L @ L.T)[None]).reshape(len(mod.R), mod.n * mod.n) + mod.Q
+
+
 def _forward_step(mod: _Model, thr: Optional[float], L: Optional[np.ndarray], R_out: Optional[float],
                   flags: bool) -> Step:
     """One predict/update for all joints.
@@ -367,7 +380,7 @@ def _forward_step(mod: _Model, thr: Optional[float], L: Optional[np.ndarray], R_
     """
     n = mod.n
     if L is not None:
-        P_init = (mod.R[:, None, None] * (L @ L.T)[None]).reshape(len(mod.R), n * n) + mod.Q
+        P_init = _reinit_cov(mod, L)
 
     def update(xp, Pp, nu, good, outlier):
         if R_out is None:
@@ -462,8 +475,10 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
     observed measurements known to be outliers; outliers (flagged or gated) are measured
     with standard deviation ``outlier_noise`` (m), or skipped when it is None. Values of
     ``z`` where ``mask`` is False are never read. Without a gate the states come from
-    :func:`linear_scan` (causal: frame t reads frames <= t only); a ``chunk`` length forces
-    the iterative :func:`chunked_scan` instead.
+    :func:`linear_scan` (causal: frame t reads frames <= t only); with one, from the
+    sequential recursion compiled (:mod:`mocapbench.methods._kalman_kernels`) where numba
+    loads, else :func:`chunked_scan`; a ``chunk`` length forces the iterative
+    :func:`chunked_scan` in both cases.
     """
     z = np.asarray(z, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
@@ -504,6 +519,15 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
                 A[..., i * n + j] -= K_all[..., i] * mod.F[0, j]
         x = linear_scan(A, K_all[:, :, None, :] * z[..., None], x0)
         return FilterResult(x, P_all, np.arange(T), good)
+    if thr is not None and chunk is None:
+        kernels = load(KERNELS) if T * J >= MIN_WORK else None
+        if kernels is not None:  # the sequential recursion itself, compiled
+            L = init_from_lags(model, dt)
+            ok = smooth_ok(z, mask, model, dt, mod.q, mod.R, thr)
+            x, P, used, lost = kernels.gated_forward_compiled(
+                z, mask, ok, np.asarray(flagged, dtype=bool) if flags else None, mod.FT, mod.FF, mod.Q, mod.R, thr,
+                L, _reinit_cov(mod, L), R_out, x0, P0)
+            return FilterResult(x, P, np.arange(T), used, lost)
     start: tuple = (x0, P0)
     inputs: tuple = (z, mask)
     tails: tuple = (1, 1)
@@ -618,16 +642,22 @@ def linear_scan(A: np.ndarray, b: np.ndarray, x0: np.ndarray, chunk: Optional[in
     """(T, J, 3, n) states of the linear recursion ``x_t = A_t x_{t-1} + b_t`` from ``x0``
     (J, 3, n); ``A`` (T, J, n*n) row-major, one matrix per joint and frame, ``b`` (T, J, 3, n).
 
-    Exact, not iterative: time is cut into chunks of ``chunk`` frames (about sqrt(T) by
+    Where the compiled kernels load (:mod:`mocapbench.methods._kalman_kernels`) and ``chunk``
+    is None, the recursion runs frame after frame in a compiled loop. Otherwise, in numpy,
+    exact and not iterative: time is cut into chunks of ``chunk`` frames (about sqrt(T) by
     default), stepped all at once twice. First from a zero state, keeping only each chunk's
     end and the product of its matrices, from which the chunks' true starts follow one after
     another (one step per chunk); then from those starts, which is the sequential recursion
-    itself. Causal: a state reads frames up to its own only.
+    itself. The two agree to rounding. Causal: a state reads frames up to its own only.
     """
     T = b.shape[0]
     n = b.shape[-1]
     if T == 0:
         return np.empty_like(b)
+    if chunk is None:
+        kernels = load(KERNELS) if T * b.shape[1] >= MIN_WORK else None
+        if kernels is not None:
+            return kernels.linear_recursion_compiled(A, b, x0)
     L = max(16, int(np.ceil(np.sqrt(T)))) if chunk is None else max(1, int(chunk))
     L = min(L, T)
     C = -(-T // L)
@@ -790,11 +820,17 @@ def rts_smooth(res: FilterResult, model: str, dt: float, q, chunk: Optional[int]
     per covariance table entry (so once for all steady frames). Where the forward pass
     re-initialised a lost track, the smoother reaches the frames before from the smoothed
     state after through the model, as if the measurement had been accepted: a gap is
-    interpolated, not cut."""
+    interpolated, not cut. Where the compiled kernels load (and ``chunk`` is None) the gains
+    and the backward pass run as one compiled loop; else the gains in numpy and the pass by
+    :func:`linear_scan` (the same states to rounding)."""
     x = res.x
     T, J, _, n = x.shape
     mod = _Model(model, dt, q, 0.0, J)
     P = res.P_table
+    if chunk is None:
+        kernels = load(KERNELS) if T * J >= MIN_WORK else None
+        if kernels is not None:
+            return kernels.rts_compiled(x, P, res.P_index, mod.FT, mod.FF, mod.Q)
     PFt = (P.reshape(-1, n) @ mod.FT).reshape(P.shape)  # P_t F'
     G = np.zeros((len(P) + 1,) + P.shape[1:])  # the extra last entry: no gain at the last frame
     G[:-1] = _matmul_flat(PFt, _inv_flat(mod.predict_cov(P), n), n)

@@ -416,6 +416,7 @@ def test_a_compiled_kernel_module_loaded_by_name_is_in_its_methods_key():
     assert "mocapbench.methods._ik_kernels" in method_modules(create_method("ik"))
     assert "mocapbench.methods._ik_kernels" not in method_modules(create_method("butterworth"))
     assert "mocapbench.methods._pca_kernels" in method_modules(create_method("pca-window"))
+    assert "mocapbench.methods._kalman_kernels" in method_modules(create_method("kalman"))
 
 
 def test_the_metric_and_dataset_fingerprints_cover_their_submodules():

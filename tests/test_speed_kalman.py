@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from mocapbench.methods import _kalman_core as core
+from mocapbench.testing.kernels import kernels_or_skip
 
 
 def _sequential(A, b, x0):
@@ -26,6 +27,24 @@ def test_linear_scan_equals_the_sequential_loop(T, chunk, n):
     x0 = rng.normal(size=(J, 3, n))
     np.testing.assert_allclose(core.linear_scan(A, b, x0, chunk=chunk), _sequential(A, b, x0), rtol=0, atol=1e-12)
 
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_compiled_recursion_is_the_sequential_loop_and_the_numpy_scan(n, monkeypatch):
+    kernels = kernels_or_skip(core.KERNELS)
+    rng = np.random.default_rng(n)
+    T, J = 2000, 5  # T J above MIN_WORK: linear_scan takes the kernel
+    A = rng.uniform(-0.6, 0.6, (T, J, n * n)) / n + np.eye(n).ravel() * 0.5
+    b = rng.normal(size=(T, J, 3, n))
+    x0 = rng.normal(size=(J, 3, n))
+    got = kernels.linear_recursion_compiled(A, b, x0)
+    np.testing.assert_allclose(got, _sequential(A, b, x0), rtol=0, atol=1e-12)
+    # its first step by hand: A_0 x0 + b_0, joint by joint
+    first = np.einsum("jik,jck->jci", A[0].reshape(J, n, n), x0) + b[0]
+    np.testing.assert_allclose(got[0], first, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(core.linear_scan(A, b, x0), got)
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    np.testing.assert_allclose(core.linear_scan(A, b, x0), got, rtol=0, atol=1e-12)
 
 def test_linear_scan_is_causal():
     rng = np.random.default_rng(0)
@@ -78,3 +97,67 @@ def test_chunked_covariances_equal_the_plain_loop(monkeypatch):
     scale = np.sqrt(np.abs(plain[0][..., [0, 0, 3, 3]] * plain[0][..., [0, 3, 0, 3]]))
     assert np.all(np.abs(chunked[0] - plain[0]) <= 1e-12 * scale)
     np.testing.assert_allclose(chunked[1], plain[1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("outlier_noise", [None, 0.1])
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_compiled_gated_filter_is_the_sequential_numpy_loop(model, outlier_noise):
+    """Bursts the gate rejects, a jump that loses the track, flagged and missing entries: the
+    compiled recursion makes the numpy loop's decisions and reaches its states."""
+    kernels_or_skip(core.KERNELS)
+    rng = np.random.default_rng(7)
+    T, J, fps = 1500, 4, 120.0  # T J above MIN_WORK: the compiled filter is taken
+    t = np.arange(T)[:, None, None] / fps
+    z = 0.2 * np.sin(2 * np.pi * rng.uniform(0.2, 0.8, (1, J, 3)) * t) + rng.normal(0, 0.002, (T, J, 3))
+    z[300:320, 1] += rng.normal(0, 0.1, (20, 3))  # a burst
+    z[800:, 2] += 0.5  # a jump: the track is lost and re-initialised
+    mask = rng.random((T, J)) > 0.05
+    flagged = mask & (rng.random((T, J)) < 0.02)
+    q = 2.0 if model == "cv" else 300.0
+    args = (z, mask, model, 1 / fps, q, 0.002)
+    kw = dict(gate=0.999, flagged=flagged, outlier_noise=outlier_noise)
+    fast = core.kalman_forward(*args, **kw)
+    seq = core.kalman_forward(*args, chunk=T, **kw)  # one chunk: the numpy step, frame after frame
+    assert seq.reset.any() and not seq.used[300:320, 1].all()  # the case exercises the gate and the reset
+    np.testing.assert_array_equal(fast.used, seq.used)
+    np.testing.assert_array_equal(fast.reset, seq.reset)
+    np.testing.assert_allclose(fast.x, seq.x, rtol=0, atol=1e-10 * np.abs(seq.x).max())
+    n = core.state_dim(model)  # covariances to 1e-10 of each entry's sqrt(P_ii P_jj)
+    ii, jj = np.divmod(np.arange(n * n), n)
+    scale = np.sqrt(np.abs(seq.P[..., ii * n + ii] * seq.P[..., jj * n + jj]))
+    assert np.all(np.abs(fast.P - seq.P) <= 1e-10 * scale)
+    for smoother in (False, True):
+        a = core.kalman(z, mask, fps, q, 0.002, model, smoother=smoother, **kw)
+        b = core.kalman(z, mask, fps, q, 0.002, model, smoother=smoother, chunk=T, **kw)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("gate", [None, 0.999])
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_compiled_smoother_pass_is_the_numpy_one(model, gate, monkeypatch):
+    kernels_or_skip(core.KERNELS)
+    rng = np.random.default_rng(11)
+    T, J, fps = 1500, 4, 60.0
+    t = np.arange(T)[:, None, None] / fps
+    z = 0.3 * np.sin(2 * np.pi * rng.uniform(0.2, 0.8, (1, J, 3)) * t) + rng.normal(0, 0.003, (T, J, 3))
+    mask = rng.random((T, J)) > 0.1
+    q = 2.0 if model == "cv" else 300.0
+    res = core.kalman_forward(z, mask, model, 1 / fps, q, 0.003, gate=gate)
+    fast = core.rts_smooth(res, model, 1 / fps, q)
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    slow = core.rts_smooth(res, model, 1 / fps, q)
+    # Per state component (position, velocity, ...) relative to its largest value. The gains of
+    # the first frames invert covariances dominated by the wide prior, where the two
+    # computations' rounding (BLAS products against a loop) parts by up to about 1e-10 of a
+    # derivative and 2e-12 of a position; from frame 10 on they agree to rounding.
+    err = np.abs(fast - slow) / np.abs(slow).max(axis=(0, 1, 2))
+    assert err.max() <= 1e-9 and err[..., 0].max() <= 1e-11, (err.max(), err[..., 0].max())
+    assert err[10:].max() <= 1e-13, err[10:].max()
+    # the last frame is the filter's own; one step back by hand is x + G (xs_next - F x)
+    np.testing.assert_array_equal(fast[-1], res.x[-1])
+    n = core.state_dim(model)
+    F, Q = core.transition(model, 1 / fps), core.process_cov(model, 1 / fps, q)
+    P = res.P[-2].reshape(J, n, n)
+    G = P @ F.T @ np.linalg.inv(F @ P @ F.T + Q)
+    want = res.x[-2] + np.einsum("jik,jck->jci", G, fast[-1] - np.einsum("ik,jck->jci", F, res.x[-2]))
+    np.testing.assert_allclose(fast[-2], want, rtol=0, atol=1e-9 * np.abs(want).max())
