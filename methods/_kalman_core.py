@@ -30,12 +30,13 @@ Three ways to run the same filter:
   is such a linear recursion too, whatever the forward pass.
 * With the gate the time recursion is sequential. Where the compiled kernels load it runs
   so, frame after frame (:mod:`mocapbench.methods._kalman_kernels`, which also runs
-  :func:`linear_scan`'s recursions and the smoother's backward pass); in numpy it runs through :func:`chunked_scan`, which
-  cuts time into chunks and steps all chunks at once: each chunk starts from a guess, then
-  from the end of the chunk before it, and stops where its state merges with the first
-  round's (to :data:`RTOL`); a Kalman filter forgets its start exponentially, so that takes a
-  few dozen frames. The result is the sequential recursion's up to that tolerance, and a chunk
-  never depends on later chunks (the causal filter stays causal).
+  :func:`linear_scan`'s recursions and the smoother's backward pass); in numpy it runs
+  through :func:`chunked_scan`, which cuts time into chunks and steps all chunks at once:
+  each chunk starts from a guess, then from the end of the chunk before it, and stops where
+  its state merges with the first round's (to :data:`RTOL`); a Kalman filter forgets its
+  start exponentially, so that takes a few dozen frames. The result is the sequential
+  recursion's up to that tolerance, and a chunk never depends on later chunks (the causal
+  filter stays causal).
 
 Outliers. A measurement is an *outlier* when the caller flags it (``flagged``: a robust
 detector's verdict) or when the gate rejects it: the normalised innovation squared of its

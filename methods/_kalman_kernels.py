@@ -20,6 +20,11 @@ import numpy as np
 from mocapbench.compiled import JIT
 
 
+def _c64(a) -> np.ndarray:
+    """``a`` as the C-ordered float64 array the kernels take (no copy when it is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
 @numba.njit(**JIT)
 def _recursion(A, b, x0, out):
     """``out[t] = A[t] out[t-1] + b[t]`` from ``out[-1] = x0``: A (T, J, n*n) row-major,
@@ -40,9 +45,9 @@ def _recursion(A, b, x0, out):
 def linear_recursion_compiled(A: np.ndarray, b: np.ndarray, x0: np.ndarray) -> np.ndarray:
     """(T, J, 3, n) states of ``x_t = A_t x_{t-1} + b_t`` from ``x0`` (J, 3, n); ``A`` (T, J,
     n*n) row-major, ``b`` (T, J, 3, n)."""
-    b = np.ascontiguousarray(b, dtype=np.float64)
+    b = _c64(b)
     out = np.empty_like(b)
-    _recursion(np.ascontiguousarray(A, dtype=np.float64), b, np.ascontiguousarray(x0, dtype=np.float64), out)
+    _recursion(_c64(A), b, _c64(x0), out)
     return out
 
 
@@ -130,11 +135,10 @@ def gated_forward_compiled(z, mask, ok, flagged, FT, FF, Q, R, thr, L, P_init, R
     n = FT.shape[0]
     xs, Ps = np.empty((T, J, 3, n)), np.empty((T, J, n * n))
     used, lost = np.empty((T, J), dtype=np.bool_), np.empty((T, J), dtype=np.bool_)
-    c64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    _gated(c64(z), np.ascontiguousarray(mask, dtype=np.bool_), np.ascontiguousarray(ok, dtype=np.bool_),
+    _gated(_c64(z), np.ascontiguousarray(mask, dtype=np.bool_), np.ascontiguousarray(ok, dtype=np.bool_),
            np.ascontiguousarray(flagged if flagged is not None else np.zeros((1, 1)), dtype=np.bool_),
-           flagged is not None, c64(FT), c64(FF), c64(Q), c64(np.broadcast_to(R, (J,))), float(thr), c64(L),
-           c64(P_init), 0.0 if R_out is None else float(R_out), R_out is not None, c64(x0), c64(P0),
+           flagged is not None, _c64(FT), _c64(FF), _c64(Q), _c64(np.broadcast_to(R, (J,))), float(thr), _c64(L),
+           _c64(P_init), 0.0 if R_out is None else float(R_out), R_out is not None, _c64(x0), _c64(P0),
            xs, Ps, used, lost)
     return xs, Ps, used, lost
 
@@ -216,8 +220,7 @@ def rts_compiled(x, P_table, index, FT, FF, Q) -> np.ndarray:
     """``rts_smooth``'s smoothed states (T, J, 3, n) from the forward states ``x``, the
     covariance table (K, J, n*n) with each frame's ``index`` (T,), and the model's F', kron(F,
     F)' and Q (J, n*n)."""
-    x = np.ascontiguousarray(x, dtype=np.float64)
+    x = _c64(x)
     xs = np.empty_like(x)
-    c64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    _rts(x, c64(P_table), np.ascontiguousarray(index, dtype=np.int64), c64(FT), c64(FF), c64(Q), xs)
+    _rts(x, _c64(P_table), np.ascontiguousarray(index, dtype=np.int64), _c64(FT), _c64(FF), _c64(Q), xs)
     return xs
