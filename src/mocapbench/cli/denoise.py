@@ -177,7 +177,7 @@ class _Job:
 
 @dataclass(frozen=True)
 class _Shared:
-    """What every file's run shares (sent once per worker process with ``--jobs``)."""
+    """What every file's run shares (with ``--jobs``, sent to the worker with each file)."""
 
     args: argparse.Namespace
     method: Any
