@@ -136,8 +136,10 @@ def capture(tmp_path_factory):
 
 @pytest.mark.parametrize("method", ["kalman+ik"])
 def test_denoise_capture(benchmark, method, capture, tmp_path):
-    """``mocapbench denoise`` end to end, in a fresh process: wall time, and the process's
-    CPU time (user + system), which a machine shared with other jobs inflates less; one round."""
+    """``mocapbench denoise`` end to end, in a fresh process: wall time, the process's CPU
+    time (user + system), which a machine shared with other jobs inflates less, and its peak
+    resident memory (the largest child process of this run's so far: this is the bench's only
+    one); one round."""
     path, zeroed = capture
     out = tmp_path / "out.bvh"
     cmd = [sys.executable, "-m", "mocapbench.cli", "denoise", str(path), "-m", method, "--missing-zero",
@@ -156,12 +158,13 @@ def test_denoise_capture(benchmark, method, capture, tmp_path):
     wall, cpu_s, summary = benchmark.pedantic(run, rounds=1, iterations=1)
     written = bvhfile.load(out)
     assert written.n_frames == CAPTURE_FRAMES and zeroed > 0
+    peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # kB on Linux
     benchmark.extra_info.update(frames=CAPTURE_FRAMES, wall_s=round(wall, 2), cpu_s=round(cpu_s, 2),
-                                frames_per_s=round(CAPTURE_FRAMES / wall))
+                                frames_per_s=round(CAPTURE_FRAMES / wall), peak_gb=round(peak_gb, 2))
     flag = "" if wall <= CAPTURE_GOAL_S else "  > goal"
     stages = summary["seconds"]
     benchmark.extra_info.update(stages_s={k: round(v, 2) for k, v in stages.items()})
     print(f"\nmocapbench denoise -m {method}, {CAPTURE_FRAMES} frames at {FPS:g} fps: {wall:.1f} s wall, "
-          f"{cpu_s:.1f} s CPU (goal {CAPTURE_GOAL_S:g} s wall){flag}\n  stages: "
+          f"{cpu_s:.1f} s CPU (goal {CAPTURE_GOAL_S:g} s wall){flag}, peak memory {peak_gb:.1f} GiB\n  stages: "
           + ", ".join(f"{k} {v:.1f} s" for k, v in stages.items())
           + f"; the rest (start-up, imports, method setup, diagnostics) {wall - sum(stages.values()):.1f} s")
