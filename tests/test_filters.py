@@ -11,6 +11,7 @@ from scipy.interpolate import PchipInterpolator
 
 from mocapbench.errors import InputError
 from mocapbench.methods import create_method
+from mocapbench.methods.baselines import fill_linear
 from mocapbench.methods._gapfill import (
     fill_hold,
     fill_pchip,
@@ -239,6 +240,39 @@ def test_one_euro_starts_each_joint_at_its_first_observation():
 
 
 # -- gap fillers ----------------------------------------------------------------------------------
+def _fill_linear_by_interp(x, mask):
+    """The reference: ``np.interp`` per joint coordinate over its observed frames."""
+    out = x.copy()
+    t = np.arange(x.shape[0])
+    for j in range(x.shape[1]):
+        seen = mask[:, j]
+        if seen.any():
+            for c in range(x.shape[2]):
+                out[~seen, j, c] = np.interp(t[~seen], t[seen], x[seen, j, c])
+    return out
+
+
+def test_linear_fill_equals_np_interp_per_coordinate_to_the_bit():
+    rng = np.random.default_rng(4)
+    for trial in range(300):
+        n, n_joints, dims = rng.integers(0, 50), rng.integers(1, 5), rng.integers(1, 4)
+        x = rng.normal(size=(n, n_joints, dims)) * 10.0 ** rng.uniform(-3, 3)
+        mask = rng.random((n, n_joints)) < rng.uniform(0.0, 1.0)
+        mask[:, 0] = rng.random() < 0.5 and mask[:, 0]  # now and then a joint never observed
+        x[~mask] = np.nan if trial % 2 else 7.0  # unobserved values are never read
+        np.testing.assert_array_equal(fill_linear(x, mask), _fill_linear_by_interp(x, mask), err_msg=str(trial))
+
+
+def test_linear_fill_by_hand_holds_edges_and_leaves_a_blind_joint():
+    x = np.full((6, 2, 1), np.nan)
+    x[[1, 4], 0, 0] = [2.0, 8.0]
+    mask = np.zeros((6, 2), dtype=bool)
+    mask[[1, 4], 0] = True
+    out = fill_linear(x, mask)
+    np.testing.assert_array_equal(out[:, 0, 0], [2.0, 2.0, 4.0, 6.0, 8.0, 8.0])
+    assert np.isnan(out[:, 1]).all()
+
+
 def test_pchip_fill_of_a_monotone_ramp_returns_the_ramp():
     t = np.arange(40, dtype=float)
     x = np.zeros((40, 2, 3))
