@@ -129,10 +129,11 @@ def _solve_frame(pos, weights, residual, diag, extra, has_extra, points, point_b
             for r in range(3):
                 for c in range(6):
                     psi[s, r, c] = ui[r, 0] * phi[0, c] + ui[r, 1] * phi[1, c] + ui[r, 2] * phi[2, c]
-            # The subtree's quadratic in the parent's twist, summed per parent.
+            # The subtree's quadratic in the parent's twist, summed per parent: its upper
+            # triangle (the matrix is symmetric; the lower one is mirrored when it is added).
             par = parent_slot[s]
             for m in range(6):
-                for n in range(6):
+                for n in range(m, 6):
                     acc_i[par, m, n] += inertia[s, m, n] - (phi[0, m] * psi[s, 0, n] + phi[1, m] * psi[s, 1, n]
                                                             + phi[2, m] * psi[s, 2, n])
                 acc_f[par, m] += force[s, m] + (phi[0, m] * ys[s, 0] + phi[1, m] * ys[s, 1] + phi[2, m] * ys[s, 2])
@@ -140,8 +141,12 @@ def _solve_frame(pos, weights, residual, diag, extra, has_extra, points, point_b
             for li in range(lo, hi):
                 par = parent_slot[level_slots[li]]
                 for m in range(6):
-                    for n in range(6):
-                        inertia[par, m, n] += acc_i[par, m, n]
+                    inertia[par, m, m] += acc_i[par, m, m]
+                    acc_i[par, m, m] = 0.0
+                    for n in range(m + 1, 6):
+                        v = acc_i[par, m, n]
+                        inertia[par, m, n] += v
+                        inertia[par, n, m] += v
                         acc_i[par, m, n] = 0.0
                     force[par, m] += acc_f[par, m]
                     acc_f[par, m] = 0.0

@@ -387,6 +387,10 @@ def solve_step(pos, weights, residual, diag, extra, topo: Topology) -> np.ndarra
     return solve_step_numpy(pos, weights, residual, diag, extra, topo)
 
 
+_UPPER = np.triu_indices(6, 1)
+_LOWER = _UPPER[::-1]
+
+
 def solve_step_numpy(pos, weights, residual, diag, extra, topo: Topology) -> np.ndarray:
     """:func:`solve_step` in numpy, all frames of a batch in each operation.
 
@@ -403,6 +407,7 @@ def solve_step_numpy(pos, weights, residual, diag, extra, topo: Topology) -> np.
         ia, pa = inertia[:, :, lv.joints], force[:, lv.joints]
         psi, y, phi = _eliminate(ia, pa, xs[:, lv.joints], diag, None if extra is None else extra[:, lv.joints])
         ia -= _mtm(phi, psi)  # ia and pa are copies (gathered by index)
+        ia[_LOWER] = ia[_UPPER]  # symmetric: the lower triangle is the upper one's mirror
         pa += _mtv(phi, y)
         lv.to_parents.add_into(inertia, ia)
         lv.to_parents.add_into(force, pa)

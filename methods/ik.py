@@ -47,7 +47,6 @@ validation clips of bandai-namco-1 by ``bench/test_bench_design.py::test_ik_root
 
 from __future__ import annotations
 
-import warnings
 from typing import Any, Dict, Optional
 
 import numpy as np
@@ -124,17 +123,23 @@ def temporal_track(y: np.ndarray, weights: np.ndarray, anchor: np.ndarray, lam: 
     return out
 
 
+def _squared_distances(a, b):
+    """(T, J) squared distances of (T, J, 3) points, the difference formed once."""
+    d = a - b
+    return np.einsum("tja,tja->tj", d, d)
+
+
 TEMPORAL_K = 4.0  # the track's typical distance to the data is k * 1.4826 * its median
 
 
 def temporal_scale(rt2, mask, floor, k=TEMPORAL_K):
     """Per joint, ``max(floor, k * 1.4826 * median |z - y|)`` over its observed frames: the
     track's own typical distance to the data (larger for fast joints), robust to bursts."""
-    r = np.where(mask, np.sqrt(rt2), np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a joint never observed: all NaN
-        med = np.nanmedian(r, axis=0)
-    return np.maximum(floor, k * 1.4826 * np.nan_to_num(med))
+    # Each joint's observed frames gathered from contiguous rows: np.median of the same values
+    # np.nanmedian would take, without its per-column passes.
+    r, seen = np.sqrt(rt2).T.copy(), np.asarray(mask, dtype=bool).T
+    med = np.array([np.median(r[j][seen[j]]) if seen[j].any() else 0.0 for j in range(r.shape[0])])
+    return np.maximum(floor, k * 1.4826 * med)
 
 
 # -- the solve ----------------------------------------------------------------------------------
@@ -150,7 +155,9 @@ def _check_inputs(positions_rel, mask, skeleton, init_rotations):
         r = np.asarray(init_rotations, dtype=np.float64)
         if r.shape != y.shape[:2] + (3, 3):
             raise InputError(f"init_rotations must be {y.shape[:2] + (3, 3)}, got {r.shape}")
-    if not np.all(np.isfinite(y[m])):
+    # A sum of finite values is finite unless it overflows, so the exact check (a gather of
+    # every observed value) runs only where the sums of some observed joint are not.
+    if not np.isfinite(np.einsum("tja->tj", y)[m]).all() and not np.isfinite(y[m]).all():
         raise InputError("observed positions contain NaN or inf")
     return y, m
 
@@ -205,7 +212,7 @@ def solve_ik_full(
         bones, bones_filled = y - base, filled - base
         for _ in range(max(pre, 1)):
             zb = temporal_track(bones, weights, bones_filled, lam)
-            rt2 = np.einsum("tja,tja->tj", zb - bones, zb - bones)
+            rt2 = _squared_distances(zb, bones)
             ut2 = rt2 / temporal_scale(rt2, m, scale) ** 2
             weights = m * robust_weights(np.sqrt(ut2), 1.0, loss)
         track = temporal_track(y, weights, filled, lam)
@@ -227,20 +234,21 @@ def solve_ik_full(
         local = np.array(init_rotations, dtype=np.float64, copy=True)
         local[:, leaves] = np.eye(3)
         prior, alpha = local.copy(), twist_weight
+        first = None
     else:
-        start, a = targets_of(weights, track)
-        local = solver.analytic_init(start, a, topo)
+        first = targets_of(weights, track)  # the first round's targets too: the same arguments
+        local = solver.analytic_init(*first, topo)
         prior, alpha = None, 0.0
 
     damping = None
     for it in range(iterations + 1):
         final = it == iterations
-        targets, a = targets_of(weights, track)
+        targets, a = first if it == 0 and first is not None else targets_of(weights, track)
         local, damping, pos = solver.fit_frames(local, targets, a, topo, iterations=polish if final else 1,
                                                 prior=prior, alpha=alpha, damping=damping, with_positions=True)
         if final:
             break
-        us2 = np.einsum("tja,tja->tj", pos - y, pos - y) / scale**2
+        us2 = _squared_distances(pos, y) / scale**2
         weights = m * robust_weights(np.sqrt(us2 + ut2), 1.0, loss)
         if temporal:
             track = temporal_track(y, weights, pos, lam)
@@ -338,7 +346,7 @@ def root_row(noisy_row, seen, mode="fill", *, cutoff_hz=5.0, fps=30.0, scale=0.0
     weights = m.astype(np.float64)
     for _ in range(max(pre, 1)):
         z = temporal_track(row, weights, filled, lam)
-        rt2 = np.einsum("tja,tja->tj", z - row, z - row)
+        rt2 = _squared_distances(z, row)
         weights = m * robust_weights(np.sqrt(rt2) / temporal_scale(rt2, m, scale), 1.0, loss)
     return temporal_track(row, weights, filled, lam)[:, 0]
 
