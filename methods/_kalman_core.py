@@ -597,12 +597,17 @@ def _covariance_recursion(mod: _Model, P0: np.ndarray, use: np.ndarray, R_t: Opt
     from its predecessor's end is stepped until it agrees with that first run to
     :data:`COV_RTOL` (entry by entry, relative to the entry's variances), where the first
     run's values stand. A chunk that never agrees is thus simply run again in full: the
-    sequential loop.
+    sequential loop. Where the compiled kernels load (:data:`~mocapbench.compiled.MIN_WORK`
+    joint-frames and more) the sequential loop itself runs, compiled
+    (:func:`mocapbench.methods._kalman_kernels.covariance_recursion_compiled`).
     """
     T, J = use.shape
     n = mod.n
     R = np.broadcast_to(mod.R, (T, J)) if R_t is None else R_t
     used = use.astype(np.float64)
+    kernels = load(KERNELS) if T * J >= MIN_WORK else None
+    if kernels is not None:  # the sequential recursion itself, compiled: no chunks to merge
+        return kernels.covariance_recursion_compiled(mod.FF, mod.Q, P0, used, R)
     Ps = np.empty((T, J, n * n))
     Ks = np.empty((T, J, n))
     L = -(-T // COV_CHUNKS)

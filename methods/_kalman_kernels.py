@@ -52,6 +52,44 @@ def linear_recursion_compiled(A: np.ndarray, b: np.ndarray, x0: np.ndarray) -> n
 
 
 @numba.njit(**JIT)
+def _covariances(FF, Q, P0, used, R, Ps, Ks):
+    """``_kalman_core._cov_loop`` frame after frame: the predict (``vec(P) @ FF + Q``) and
+    the update of every joint's covariance, into ``Ps`` (T, J, n*n) and the gains into ``Ks``
+    (T, J, n); ``used`` and ``R`` (T, J)."""
+    n_t, n_j = used.shape
+    n = Ks.shape[2]
+    nn = n * n
+    Pp = np.empty(nn)
+    for t in range(n_t):
+        for j in range(n_j):
+            prev = P0[j] if t == 0 else Ps[t - 1, j]
+            for e in range(nn):
+                acc = prev[0] * FF[0, e]
+                for f in range(1, nn):
+                    acc += prev[f] * FF[f, e]
+                Pp[e] = acc + Q[j, e]
+            w = used[t, j] / (Pp[0] + R[t, j])
+            for a in range(n):
+                for b in range(n):
+                    Ps[t, j, a * n + b] = Pp[a * n + b] - Pp[a] * Pp[b] * w
+                Ks[t, j, a] = Pp[a] * w
+
+
+def covariance_recursion_compiled(FF, Q, P0, used, R):
+    """(T, J, n*n) filtered covariances and (T, J, n) gains of the data-independent recursion
+    (``_kalman_core._covariance_recursion``), sequential: ``P0`` (J, n*n) the prior, ``used``
+    (T, J) 1 where the measurement is used, ``R`` (T, J) its variances."""
+    used = _c64(used)
+    T, J = used.shape
+    nn = FF.shape[0]
+    n = int(round(nn ** 0.5))
+    Ps, Ks = np.empty((T, J, nn)), np.empty((T, J, n))
+    _covariances(_c64(FF), _c64(np.broadcast_to(Q, (J, nn))), _c64(np.broadcast_to(P0, (J, nn))), used,
+                 _c64(np.broadcast_to(R, (T, J))), Ps, Ks)
+    return Ps, Ks
+
+
+@numba.njit(**JIT)
 def _gated(z, mask, ok, flagged, has_flags, FT, FF, Q, R, thr, L, P_init, R_out, has_out, x0, P0,
            xs, Ps, used, lost):
     """The gated forward filter (``_kalman_core._forward_step``'s ``gated`` step) frame after

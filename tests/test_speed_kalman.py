@@ -91,6 +91,7 @@ def test_chunked_covariances_equal_the_plain_loop(monkeypatch):
     use = rng.random((T, J)) > 0.2
     R = np.where(rng.random((T, J)) < 0.2, 0.05 ** 2, 1e-4)
     P0 = np.broadcast_to(np.eye(2).ravel() * 100.0, (J, 4)).copy()
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")  # the numpy code, whatever the size
     plain = core._covariance_recursion(mod, P0, use, R)
     monkeypatch.setattr(core, "COV_MIN_CHUNK", 100)
     chunked = core._covariance_recursion(mod, P0, use, R)
@@ -161,3 +162,37 @@ def test_compiled_smoother_pass_is_the_numpy_one(model, gate, monkeypatch):
     G = P @ F.T @ np.linalg.inv(F @ P @ F.T + Q)
     want = res.x[-2] + np.einsum("jik,jck->jci", G, fast[-1] - np.einsum("ik,jck->jci", F, res.x[-2]))
     np.testing.assert_allclose(fast[-2], want, rtol=0, atol=1e-9 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_compiled_covariances_are_the_numpy_loop(model, monkeypatch):
+    """The compiled recursion (taken from MIN_WORK joint-frames) against the numpy loop frame
+    after frame: the same operations but the products of the predict, which BLAS sums in its
+    own order; and one frame worked by hand."""
+    kernels_or_skip(core.KERNELS)
+    rng = np.random.default_rng(5)
+    T, J = 3000, 6
+    n = core.state_dim(model)
+    q = np.array([1e-6, 1e-4, 1e-2, 1.0, 10.0, 100.0]) * (100.0 if model == "ca" else 1.0)
+    mod = core._Model(model, 1 / 120.0, q, np.full(J, 1e-4), J)
+    use = rng.random((T, J)) > 0.2
+    R = np.where(rng.random((T, J)) < 0.2, 0.05 ** 2, 1e-4)
+    P0 = np.broadcast_to(np.eye(n).ravel() * 100.0, (J, n * n)).copy()
+    fast = core._covariance_recursion(mod, P0, use, R)
+    Ps, Ks = np.empty((T, J, n * n)), np.empty((T, J, n))
+    core._cov_loop(mod, P0, use.astype(np.float64), R, Ps, Ks)
+    ii, jj = np.divmod(np.arange(n * n), n)
+    scale = np.sqrt(np.abs(Ps[..., ii * n + ii] * Ps[..., jj * n + jj]))
+    # The update subtracts nearly equal numbers where the process noise is tiny (P = Pp - K H
+    # Pp), so the products' rounding grows there: 4e-14 of sqrt(P_ii P_jj) for cv, 1.1e-11 for
+    # ca on its slowest joint, measured; the gated filter's test allows the same 1e-10.
+    assert np.all(np.abs(fast[0] - Ps) <= 1e-10 * scale)
+    assert np.all(np.abs(fast[1] - Ks) <= 1e-12 * np.abs(Ks).max(axis=(0, 1)))
+    # Frame 1 by hand: Pp = F P F' + Q, K = Pp H' / (H Pp H' + R), P = Pp - K H Pp.
+    F = core.transition(model, 1 / 120.0)
+    for j in range(J):
+        Pp = F @ fast[0][0, j].reshape(n, n) @ F.T + mod.Q[j].reshape(n, n)
+        K = Pp[:, 0] * use[1, j] / (Pp[0, 0] + R[1, j])
+        np.testing.assert_allclose(fast[1][1, j], K, rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(fast[0][1, j].reshape(n, n), Pp - np.outer(K, Pp[0]), rtol=1e-11,
+                                   atol=1e-12 * np.abs(Pp).max())
