@@ -21,6 +21,7 @@ from mocapbench.methods.ik import (
     smoothing_weight,
     solve_ik,
     solve_ik_full,
+    temporal_scale,
     temporal_track,
 )
 from mocapbench.testing.kernels import kernels_or_skip
@@ -376,6 +377,38 @@ def test_bad_input_raises_input_error():
         solve_ik(noisy, mask, sk, loss="tukey")
     rot, pos = solve_ik(noisy[:0], mask[:0], sk)
     assert rot.shape == (0, 9, 3, 3) and pos.shape == (0, 9, 3)
+
+
+def test_the_finite_check_sees_one_bad_observed_value_and_no_unobserved_one():
+    from mocapbench.methods.ik import _check_inputs
+
+    sk = toy_skeleton()
+    clean, noisy, mask = toy_sample(0)
+    t, j = np.argwhere(mask)[7]
+    for value in (np.inf, -np.inf, np.nan):
+        bad = noisy.copy()
+        bad[t, j, 1] = value
+        with pytest.raises(InputError, match="NaN or inf"):
+            _check_inputs(bad, mask, sk, None)
+        unseen = noisy.copy()
+        unseen[~mask] = value
+        _check_inputs(unseen, mask, sk, None)
+    huge = noisy.copy()
+    huge[t, j] = 1e308  # finite values whose row sum overflows: not refused
+    _check_inputs(huge, mask, sk, None)
+
+
+def test_temporal_scale_is_the_nanmedian_of_the_observed_frames():
+    rng = np.random.default_rng(2)
+    for n in (5, 599, 600, 1001):  # np.nanmedian switches methods at 600
+        rt2 = rng.random((n, 4)) ** 3
+        mask = rng.random((n, 4)) < 0.7
+        mask[:, 3] = False  # never observed: the floor
+        r = np.where(mask, np.sqrt(rt2), np.nan)
+        with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+            med = np.nan_to_num(np.nanmedian(r, axis=0))
+        np.testing.assert_array_equal(temporal_scale(rt2, mask, 1e-3), np.maximum(1e-3, 4.0 * 1.4826 * med))
+        assert temporal_scale(rt2, mask, 1e-3)[3] == 1e-3
 
 
 def test_on_shared_clips_with_the_thesis_noise_ik_far_beats_linear_fill(bandai_files):
