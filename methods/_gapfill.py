@@ -37,10 +37,12 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.linalg import solveh_banded
 
+from mocapbench.compiled import MIN_WORK, load
 from mocapbench.errors import InputError
 
 from mocapbench.validation import check_positions
 
+from ._ik_solver import KERNELS as BANDED_KERNELS  # the banded track solve, compiled
 from .baselines import fill_linear
 
 FILLS = ("linear", "pchip", "hold")  # fillers that need nothing but the mask
@@ -151,13 +153,17 @@ def smooth_weighted(x: np.ndarray, weights: np.ndarray, cutoff: float, fps: floa
     penalty is blind to them). Before a joint's first (after its last) weighted frame the
     value there is held, rather than the line the penalty would extrapolate; a joint with
     fewer than two weighted frames is held constant at its one value (left as it is with none).
+
+    From :data:`~mocapbench.compiled.MIN_WORK` joint-frames, where the compiled kernels load,
+    every joint's system is solved in one compiled pass (the IK track's banded Cholesky,
+    :func:`mocapbench.methods._ik_kernels.tracks_compiled`: LAPACK's operations, agreeing
+    with ``solveh_banded`` to rounding); otherwise one ``solveh_banded`` per joint.
     """
     x = np.asarray(x, dtype=np.float64)
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != x.shape[:2] or np.any(w < 0) or not np.all(np.isfinite(w)):
         raise InputError(f"weights must be finite, >= 0 and of shape {x.shape[:2]}")
     n = x.shape[0]
-    out = np.array(x, dtype=np.float64, copy=True)
     lam = smoothing_lambda(cutoff, fps)
     # D'D of the second difference, upper banded form: rows are the 2nd, 1st and main diagonals.
     main = np.full(n, 6.0)
@@ -169,15 +175,34 @@ def smooth_weighted(x: np.ndarray, weights: np.ndarray, cutoff: float, fps: floa
         off1[[1, -1]] = -2.0
     off1[0] = 0.0
     off2[:2] = 0.0
+    solve, held = [], []  # joints with two weighted frames or more: (joint, first, last); one
     for j in range(x.shape[1]):
+        seen = np.flatnonzero(w[:, j] > 0)
+        if seen.size == 1 or (n < 3 and seen.size):
+            held.append((j, seen[0]))
+        elif seen.size:
+            solve.append((j, seen[0], seen[-1]))
+    kernels = load(BANDED_KERNELS) if n * len(solve) >= MIN_WORK else None
+    if kernels is not None and len(solve) == x.shape[1]:
+        out = None  # every joint solved: the solution is the output
+    else:
+        out = np.array(x, dtype=np.float64, copy=True)
+        for j, t in held:
+            out[:, j] = x[t, j]
+    if kernels is not None:
+        cols = [j for j, _, _ in solve]
+        gram = np.zeros((3, n))  # the penalty's lower band: main, first and second subdiagonals
+        gram[0], gram[1, :-1], gram[2, :-2] = lam * main, lam * off1[1:], lam * off2[2:]
+        solved = kernels.tracks_compiled(gram, x if out is None else x[:, cols], w if out is None else w[:, cols])
+        for i, (j, lo, hi) in enumerate(solve):
+            solved[:lo, i] = solved[lo, i]
+            solved[hi + 1 :, i] = solved[hi, i]
+        if out is None:
+            return solved
+        out[:, cols] = solved
+        return out
+    for j, lo, hi in solve:
         wj = w[:, j]
-        seen = np.flatnonzero(wj > 0)
-        if seen.size == 0:
-            continue
-        lo, hi = seen[0], seen[-1]
-        if seen.size == 1 or n < 3:
-            out[:, j] = x[lo, j]
-            continue
         rhs = np.where(wj[:, None] > 0, x[:, j], 0.0) * wj[:, None]
         ab = np.vstack([lam * off2, lam * off1, lam * main + wj])
         y = solveh_banded(ab, rhs, check_finite=False)

@@ -15,6 +15,8 @@ Loaded through :func:`mocapbench.compiled.load`: this module imports numba.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import numba
 import numpy as np
 
@@ -418,9 +420,10 @@ def fit_frames_compiled(local, targets, weights, topo, iterations, prior, alpha,
 
 
 @numba.njit(**JIT)
-def _tracks(gram, y, weights, anchor, anchor_weight, out):
+def _tracks(gram, y, weights, anchor, anchor_weight, has_anchor, out):
     """Per joint j, the banded system ``(gram + diag(w_j + anchor_weight)) z = w_j y_j +
-    anchor_weight anchor_j`` solved into ``out[:, j]``: LAPACK's ``pbsv`` for a band of two
+    anchor_weight anchor_j`` (without ``has_anchor`` the anchor's term is left out) solved
+    into ``out[:, j]``; ``y`` is not read where its weight is 0: LAPACK's ``pbsv`` for a band of two
     (``dpbtf2``'s column Cholesky, its reciprocal scaling and rank-one update, then the two
     triangular solves with the transposed one's dot product as OpenBLAS sums it), each value
     by the same operations: scipy's ``solveh_banded`` values where OpenBLAS sums in that order,
@@ -439,7 +442,8 @@ def _tracks(gram, y, weights, anchor, anchor_weight, out):
             d1[t, j] = gram[1, t]
             d2[t, j] = gram[2, t]
             for k in range(3):
-                out[t, j, k] = weights[t, j] * y[t, j, k] + anchor_weight * anchor[t, j, k]
+                v = weights[t, j] * y[t, j, k] if weights[t, j] != 0.0 else 0.0
+                out[t, j, k] = v + anchor_weight * anchor[t, j, k] if has_anchor else v
     for t in range(T):
         for j in range(J):
             if not d0[t, j] > 0.0:
@@ -474,14 +478,18 @@ def _tracks(gram, y, weights, anchor, anchor_weight, out):
     return -1
 
 
-def tracks_compiled(gram: np.ndarray, y: np.ndarray, weights: np.ndarray, anchor: np.ndarray,
-                    anchor_weight: float) -> np.ndarray:
+def tracks_compiled(gram: np.ndarray, y: np.ndarray, weights: np.ndarray, anchor: Optional[np.ndarray] = None,
+                    anchor_weight: float = 0.0) -> np.ndarray:
     """``ik.temporal_track`` by :func:`_tracks`; ``gram`` the lower band (3, T) of
-    ``lam D^T D``."""
+    ``lam D^T D``; without ``anchor`` the system has no anchor term (``anchor_weight`` must
+    then be 0)."""
     out = np.empty(y.shape)
+    has_anchor = anchor is not None
+    if not has_anchor and anchor_weight != 0.0:
+        raise ValueError("an anchor weight needs an anchor")
+    anchor = np.ascontiguousarray(anchor, dtype=np.float64) if has_anchor else np.zeros((1, 1, 3))
     bad = _tracks(np.ascontiguousarray(gram), np.ascontiguousarray(y, dtype=np.float64),
-                  np.ascontiguousarray(weights, dtype=np.float64), np.ascontiguousarray(anchor, dtype=np.float64),
-                  float(anchor_weight), out)
+                  np.ascontiguousarray(weights, dtype=np.float64), anchor, float(anchor_weight), has_anchor, out)
     if bad >= 0:
         raise np.linalg.LinAlgError(f"the track of joint {bad} is not positive definite")
     return out

@@ -13,6 +13,7 @@ from mocapbench.errors import InputError
 from mocapbench.methods import create_method
 from mocapbench.methods.baselines import fill_linear
 from mocapbench.methods._gapfill import (
+    BANDED_KERNELS,
     fill_hold,
     fill_pchip,
     fill_smooth,
@@ -22,6 +23,7 @@ from mocapbench.methods._gapfill import (
     smooth_weighted,
     smoothing_lambda,
 )
+from mocapbench.testing.kernels import kernels_or_skip
 from mocapbench.tuning import Budget, tune
 from mocapbench.noise import corrupt
 from mocapbench.metrics import mse
@@ -358,6 +360,30 @@ def test_weighted_smoother_equals_the_dense_solve_and_keeps_lines():
     out = fill_smooth(dirty, mask, mask & (w > 0.5), FPS)
     assert np.all(np.isfinite(out))
     np.testing.assert_array_equal(out[w > 0.5], x[w > 0.5])
+
+
+def test_the_compiled_weighted_smoother_is_the_scipy_one(monkeypatch):
+    """From MIN_WORK joint-frames one compiled banded Cholesky solves every joint; it agrees
+    with solveh_banded per joint to rounding, the blind, single-frame and held-edge joints
+    included."""
+    kernels_or_skip(BANDED_KERNELS)
+    rng = np.random.default_rng(8)
+    n, n_joints = 3000, 6
+    x = np.cumsum(rng.normal(size=(n, n_joints, 3)), axis=0) * 0.01
+    w = rng.uniform(0.0, 1.0, (n, n_joints))
+    w[rng.random((n, n_joints)) < 0.1] = 0.0
+    w[:, 3] = 0.0  # never weighted: left as it is
+    w[:, 4] = 0.0
+    w[100, 4] = 1.0  # one weighted frame: held
+    w[:50, 5] = w[-30:, 5] = 0.0  # edges held
+    x[w == 0] = np.nan  # never read
+    fast = smooth_weighted(x, w, 3.5, FPS)
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    slow = smooth_weighted(x, w, 3.5, FPS)
+    np.testing.assert_array_equal(np.isnan(fast), np.isnan(slow))
+    assert np.isnan(fast[:, 3]).all() and np.all(fast[:, 4] == x[100, 4])
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12 * np.nanmax(np.abs(slow)))
+    np.testing.assert_array_equal(fast[:50, 5], np.broadcast_to(fast[50, 5], (50, 3)))
 
 
 def test_smoother_cutoff_is_its_half_power_point():
