@@ -495,6 +495,34 @@ def tracks_compiled(gram: np.ndarray, y: np.ndarray, weights: np.ndarray, anchor
     return out
 
 
+@numba.njit(**JIT)
+def _blend(weights, y, track, kappa, out, total):
+    """``ik.solve_ik_full``'s targets in one pass: ``(w y + kappa track) / max(w + kappa,
+    1e-300)``, the track where ``w + kappa <= 1e-12``; the weights ``w + kappa`` into ``total``."""
+    T, J = weights.shape
+    for t in range(T):
+        for j in range(J):
+            w = weights[t, j]
+            a = w + kappa
+            total[t, j] = a
+            if a <= 1e-12:
+                for k in range(3):
+                    out[t, j, k] = track[t, j, k]
+            else:
+                d = max(a, 1e-300)
+                for k in range(3):
+                    out[t, j, k] = (w * y[t, j, k] + kappa * track[t, j, k]) / d
+
+
+def blend_targets_compiled(weights: np.ndarray, y: np.ndarray, track: np.ndarray, kappa: float):
+    """(targets (T, J, 3), their weights (T, J)) by :func:`_blend`, numpy's operations."""
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    out, total = np.empty(y.shape), np.empty(weights.shape)
+    _blend(weights, np.ascontiguousarray(y, dtype=np.float64), np.ascontiguousarray(track, dtype=np.float64),
+           float(kappa), out, total)
+    return out, total
+
+
 # -- the swing start: bones turned onto targets, top-down ---------------------------------------
 @numba.njit(**JIT)
 def _rotation_between_into(a0, a1, a2, b0, b1, b2, out):

@@ -491,7 +491,7 @@ def _prior_log(local_s, prior_s):
 
 
 def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha=0.0, rtol=1e-6,
-               damping=None, with_positions=False):
+               damping=None, with_positions=False, overwrite=False):
     """Damped Gauss-Newton (Levenberg) on ``sum_k a_k |x_k - y_k|^2 (+ alpha sum_j
     |log(P_j^T R_j)|^2)`` for every frame at once.
 
@@ -505,13 +505,14 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     it sits at the origin); prior: (T, J, 3, 3) or None; damping: the (T,) state an earlier
     call returned (to warm-start a sequence of fits), or None.
     Returns ``(local (T, J, 3, 3), damping (T,))``, and with ``with_positions`` the positions
-    of the result (T, J, 3) as :func:`forward_kinematics` gives them as a third item.
+    of the result (T, J, 3) as :func:`forward_kinematics` gives them as a third item. With
+    ``overwrite`` a C-ordered float64 ``local`` is updated in place and returned (no copy).
 
     Fits of at least :data:`mocapbench.compiled.MIN_WORK` joint-frames run in the compiled
     kernel of :mod:`mocapbench.methods._ik_kernels` (the same iteration, frame by frame),
     others in numpy batches of :attr:`Topology.chunk` frames.
     """
-    out = np.array(local, dtype=np.float64, copy=True, order="C")
+    out = np.array(local, dtype=np.float64, copy=None if overwrite else True, order="C")
     t = out.shape[0]
     mu = np.full(t, MIN_DAMPING) if damping is None else np.array(damping, dtype=np.float64, copy=True)
     kernels = load(KERNELS) if t * topo.n_joints >= MIN_WORK else None

@@ -222,6 +222,9 @@ def solve_ik_full(
 
     def targets_of(weights, track):
         """Observations blended with the track; the track alone where nothing is trusted."""
+        kernels = load(solver.KERNELS) if t * n >= MIN_WORK else loaded(solver.KERNELS)
+        if kernels is not None:  # the same operations in one pass (numpy's bits)
+            return kernels.blend_targets_compiled(weights, y, track, kappa)
         a = weights + kappa
         blend = weights[..., None] * y  # (w y + kappa track) / a, in place: the same values
         blend += kappa * track
@@ -245,7 +248,8 @@ def solve_ik_full(
         final = it == iterations
         targets, a = first if it == 0 and first is not None else targets_of(weights, track)
         local, damping, pos = solver.fit_frames(local, targets, a, topo, iterations=polish if final else 1,
-                                                prior=prior, alpha=alpha, damping=damping, with_positions=True)
+                                                prior=prior, alpha=alpha, damping=damping, with_positions=True,
+                                                overwrite=True)  # local is this loop's own
         if final:
             break
         us2 = _squared_distances(pos, y) / scale**2

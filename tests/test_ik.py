@@ -398,6 +398,21 @@ def test_the_finite_check_sees_one_bad_observed_value_and_no_unobserved_one():
     _check_inputs(huge, mask, sk, None)
 
 
+@pytest.mark.parametrize("kappa", [0.0, 4.0])
+def test_the_compiled_targets_are_numpys_to_the_bit(kappa):
+    kernels = kernels_or_skip(solver.KERNELS)
+    rng = np.random.default_rng(6)
+    w = rng.uniform(0.0, 1.0, (400, 7))
+    w[rng.random(w.shape) < 0.2] = 0.0  # with kappa 0 these take the track alone
+    y, track = rng.normal(size=(400, 7, 3)), rng.normal(size=(400, 7, 3))
+    got, total = kernels.blend_targets_compiled(w, y, track, kappa)
+    a = w + kappa
+    want = (w[..., None] * y + kappa * track) / np.maximum(a, 1e-300)[..., None]
+    want[a <= 1e-12] = track[a <= 1e-12]
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(total, a)
+
+
 def test_temporal_scale_is_the_nanmedian_of_the_observed_frames():
     rng = np.random.default_rng(2)
     for n in (5, 599, 600, 1001):  # np.nanmedian switches methods at 600
