@@ -491,8 +491,8 @@ def _loads(text: str, path: str, rest: Optional[bytes] = None) -> Optional[BVH]:
     if rest is not None and pos != len(text):
         return None
     block = text[pos:] if rest is None else rest
-    motion = _parse_motion_block(block, block_line, skeleton.n_channels, n_frames, path)
-    if motion.size and _peak(motion) > HUGE_VALUE:
+    motion, peak = _parse_motion_block(block, block_line, skeleton.n_channels, n_frames, path)
+    if motion.size and peak > HUGE_VALUE:
         _huge_motion(motion, _as_text(block), block_line, skeleton, path)
     return BVH(skeleton, motion, frame_time, path=path)
 
@@ -763,12 +763,12 @@ def _as_text(block: Union[str, bytes]) -> str:
 
 
 def _parse_motion_block(block: Union[str, bytes], first_line: int, n_channels: int, n_frames: int,
-                        path: str) -> np.ndarray:
-    """(n_frames, n_channels) values of the block (its text or its bytes); every line must
-    hold exactly n_channels numbers."""
+                        path: str) -> Tuple[np.ndarray, float]:
+    """(n_frames, n_channels) values of the block (its text or its bytes) and their largest
+    magnitude (0 when there are none); every line must hold exactly n_channels numbers."""
     if n_channels == 0 or not block or block.isspace():  # not block.strip(), without a copy
         if n_frames == 0 or n_channels == 0:
-            return np.zeros((n_frames, n_channels))
+            return np.zeros((n_frames, n_channels)), 0.0
         _diagnose_motion(_as_text(block), first_line, n_channels, n_frames, path)
     if isinstance(block, bytes):
         data: Optional[bytes] = block  # bytes other than a number's fail the parse: the slow path
@@ -779,8 +779,9 @@ def _parse_motion_block(block: Union[str, bytes], first_line: int, n_channels: i
             data = None  # not plain numbers: the slow path below names the line
     if data is not None:
         motion = parse_block(data, n_frames, n_channels)
-        if motion is not None and _peak(motion) <= MAX_VALUE:
-            return motion
+        peak = _peak(motion) if motion is not None else np.nan
+        if peak <= MAX_VALUE:
+            return motion, peak
     try:
         # The exact slow path (numpy's loadtxt, then a line by line search for the defect),
         # for blocks the vectorised reader does not vouch for.
@@ -793,7 +794,7 @@ def _parse_motion_block(block: Union[str, bytes], first_line: int, n_channels: i
     if motion is None or motion.shape != (n_frames, n_channels) or not np.abs(motion).max(initial=0.0) <= MAX_VALUE:
         _diagnose_motion(_as_text(block), first_line, n_channels, n_frames, path)
         raise BVHError("malformed MOTION block", path=path, line=first_line)  # pragma: no cover
-    return motion
+    return motion, _peak(motion)
 
 
 def _peak(motion: np.ndarray) -> float:
