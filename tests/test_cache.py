@@ -414,7 +414,8 @@ def test_a_network_method_fingerprints_its_model_and_training_modules_without_im
 
 def test_a_compiled_kernel_module_loaded_by_name_is_in_its_methods_key():
     assert "mocapbench.methods._ik_kernels" in method_modules(create_method("ik"))
-    assert "mocapbench.methods._ik_kernels" not in method_modules(create_method("butterworth"))
+    assert "mocapbench.methods._ik_kernels" in method_modules(create_method("butterworth"))  # its smooth fill
+    assert "mocapbench.methods._ik_kernels" not in method_modules(create_method("kalman"))
     assert "mocapbench.methods._pca_kernels" in method_modules(create_method("pca-window"))
     assert "mocapbench.methods._kalman_kernels" in method_modules(create_method("kalman"))
 

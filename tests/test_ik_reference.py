@@ -7,10 +7,11 @@ with the paper noise (temporal track, robust reweighting, polish), the same per 
 as :data:`mocapbench.retarget.WRITER_IK`), and a plain solve on a random, fully observed
 80-joint tree whose scatters take the large-skeleton route (its positions only: the twists
 about its bones are set by the damping alone, and a change in the last bit of the input
-moves them by 1e-6, with either solver). Every output of the numpy path must agree to 1e-9
-(metres; rotation entries; rotations of every 4th frame); the compiled path, whose start is
-computed differently in the last bits, to its measured change (:data:`COMPILED_TOL`). Regenerate only on purpose, with the code whose
-results are to be the reference::
+moves them by 1e-6, with either solver). The positions of the numpy path must agree to 1e-9
+(metres), its other outputs (rotation entries, of every 4th frame; weights) to their measured
+change (:data:`NUMPY_TOL`); the compiled path, whose start is computed differently in the
+last bits, to its measured change (:data:`COMPILED_TOL`). Regenerate only on purpose, with
+the code whose results are to be the reference::
 
     python tests/test_ik_reference.py --write
 """
@@ -36,6 +37,13 @@ TOL = 1e-9
 #: The compiled path's largest change on these cases was 1.3e-7 (per-frame rotation
 #: entries), 4.7e-8 m (per-frame positions), 1.6e-8 in the rest (the comparison below).
 COMPILED_TOL = 5e-7
+#: The step's subtree matrices are symmetric and have their lower triangle mirrored from the
+#: upper one (both paths alike, for speed); that rounding, carried by the fit's stopping rule
+#: into weakly determined directions, moved the numpy path's rotations by up to 3.4e-8 (per
+#: frame) and 1.8e-8 (ik, writer), its weights by 1.3e-8 and its per-frame positions by
+#: 4.2e-8 m, measured; the ik, writer and tree positions stay within TOL (2.6e-11 m at most).
+NUMPY_TOL = 1e-7
+LOOSE = {"ik_rotations", "ik_weights", "frame_positions", "frame_rotations", "writer_rotations"}
 THIN = 4  # rotations are kept for every 4th frame
 
 
@@ -115,9 +123,9 @@ KEYS = ["ik_positions", "ik_rotations", "ik_weights", "frame_positions", "frame_
 
 @pytest.mark.parametrize("key", KEYS)
 def test_same_as_before(ref, now, key):
-    """The numpy path: the reference's values to 1e-9."""
+    """The numpy path: the reference's positions to 1e-9, the rest to its measured change."""
     assert ref[key].shape == now[key].shape
-    np.testing.assert_allclose(now[key], ref[key], rtol=0, atol=TOL)
+    np.testing.assert_allclose(now[key], ref[key], rtol=0, atol=NUMPY_TOL if key in LOOSE else TOL)
 
 
 @pytest.mark.parametrize("key", KEYS)
