@@ -512,7 +512,8 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     kernel of :mod:`mocapbench.methods._ik_kernels` (the same iteration, frame by frame),
     others in numpy batches of :attr:`Topology.chunk` frames.
     """
-    out = np.array(local, dtype=np.float64, copy=None if overwrite else True, order="C")
+    owned = overwrite and isinstance(local, np.ndarray) and local.dtype == np.float64 and local.flags.c_contiguous
+    out = local if owned else np.array(local, dtype=np.float64, copy=True, order="C")
     t = out.shape[0]
     mu = np.full(t, MIN_DAMPING) if damping is None else np.array(damping, dtype=np.float64, copy=True)
     kernels = load(KERNELS) if t * topo.n_joints >= MIN_WORK else None

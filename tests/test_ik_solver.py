@@ -211,6 +211,28 @@ def test_fit_frames_does_not_depend_on_the_chunk_size(monkeypatch):
     np.testing.assert_array_equal(mu, mu8)
 
 
+@pytest.mark.parametrize("t", [37, 400])  # the numpy batches and the compiled loop
+def test_fit_frames_overwrite_updates_its_input_and_gives_the_same_fit(t):
+    skeleton = SKELETONS["synthetic21"]
+    topo = solver.Topology.of(skeleton)
+    rng = np.random.default_rng(9)
+    n = skeleton.n_joints
+    target = solver.forward_kinematics(exp_so3(rng.normal(size=(t, n, 3)) * 0.3), topo)[1]
+    start = solver.analytic_init(target + rng.normal(0, 0.02, (t, n, 3)), np.ones((t, n)), topo)
+    kept = start.copy()
+    fit, mu = solver.fit_frames(start, target, np.ones((t, n)), topo, iterations=3)
+    np.testing.assert_array_equal(start, kept)  # by default the input is left as it was
+    mine = start.copy()
+    fit2, mu2 = solver.fit_frames(mine, target, np.ones((t, n)), topo, iterations=3, overwrite=True)
+    assert fit2 is mine and not np.array_equal(mine, kept)
+    np.testing.assert_array_equal(fit2, fit)
+    np.testing.assert_array_equal(mu2, mu)
+    odd = np.asfortranarray(kept)  # not C-ordered: copied whatever overwrite says
+    fit3, _ = solver.fit_frames(odd, target, np.ones((t, n)), topo, iterations=3, overwrite=True)
+    assert fit3 is not odd and np.array_equal(odd, kept)
+    np.testing.assert_array_equal(fit3, fit)
+
+
 # -- resources on deep skeletons ------------------------------------------------------------------
 def _peak_and_cpu(fn):
     """(result, peak traced bytes, CPU seconds) of ``fn()``; numpy reports its buffers to
