@@ -175,7 +175,9 @@ def smooth_weighted(x: np.ndarray, weights: np.ndarray, cutoff: float, fps: floa
         off1[[1, -1]] = -2.0
     off1[0] = 0.0
     off2[:2] = 0.0
-    solve, held = [], []  # joints with two weighted frames or more: (joint, first, last); one
+    # (joint, first, last) of the joints with two weighted frames or more; (joint, frame) of
+    # those with one, held there
+    solve, held = [], []
     for j in range(x.shape[1]):
         seen = np.flatnonzero(w[:, j] > 0)
         if seen.size == 1 or (n < 3 and seen.size):
