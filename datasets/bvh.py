@@ -283,14 +283,17 @@ class BVH:
             out[:, js] = euler_to_matrix(self.motion[:, cols], order)
         return out
 
-    def world_blocks(self, translations: Optional[np.ndarray] = None, leaf_rotations: bool = True):
+    def world_blocks(self, translations: Optional[np.ndarray] = None, leaf_rotations: bool = True,
+                     local_out: Optional[np.ndarray] = None):
         """Yield ``(start, stop, W)``: world transforms W (3, 4, J, n) ``[R | p]`` of a block of
         n = stop - start frames, laid out frames-last, straight from the channels (the fast
         path behind :meth:`positions` and :meth:`fk`; see
         :func:`~mocapbench.datasets.kinematics.fk_columns`). ``translations`` (T, J, 3), if
         given, replaces :meth:`local_translations`. Without ``leaf_rotations`` the rotation
         of a joint with no child joint is left as the identity: no position depends on it
-        but its End Sites' (what :meth:`positions` without End Sites needs)."""
+        but its End Sites' (what :meth:`positions` without End Sites needs). ``local_out``
+        (T, J, 3, 3), if given, receives each block's local rotations (those of
+        :meth:`local_rotations`, bit for bit)."""
         sk = self.skeleton
         J, T = sk.n_joints, self.n_frames
         if translations is not None:
@@ -312,20 +315,24 @@ class BVH:
             fixed = no_rot if leaf_rotations else sk._fixed_without_leaves
             if fixed.size:
                 local[:, :3, fixed] = np.eye(3)[:, :, None, None]
+            if local_out is not None:
+                local_out[s0:s1] = local[:, :3].transpose(3, 2, 0, 1)
             yield s0, s1, fk_columns(sk.parents, local)
 
-    def fk(self, end_sites: bool = False, translations: Optional[np.ndarray] = None
-           ) -> Tuple[np.ndarray, np.ndarray]:
-        """World positions (T, J[+E], 3) and world rotations (T, J, 3, 3)."""
+    def fk(self, end_sites: bool = False, translations: Optional[np.ndarray] = None, with_local: bool = False):
+        """World positions (T, J[+E], 3) and world rotations (T, J, 3, 3); with
+        ``with_local`` the local rotations of :meth:`local_rotations` (T, J, 3, 3) as a third
+        item, from the same pass over the channels."""
         J, E = self.skeleton.n_joints, len(self.skeleton.end_sites) if end_sites else 0
         pos = np.empty((self.n_frames, J + E, 3))
         rot = np.empty((self.n_frames, J, 3, 3))
-        for s0, s1, W in self.world_blocks(translations):
+        local = np.empty((self.n_frames, J, 3, 3)) if with_local else None
+        for s0, s1, W in self.world_blocks(translations, local_out=local):
             pos[s0:s1, :J] = W[:, 3].transpose(2, 1, 0)
             rot[s0:s1] = W[:, :3].transpose(3, 2, 0, 1)
             if E:
                 pos[s0:s1, J:] = self._end_sites_of_block(W)
-        return pos, rot
+        return (pos, rot, local) if with_local else (pos, rot)
 
     def positions(self, end_sites: bool = False, translations: Optional[np.ndarray] = None) -> np.ndarray:
         """(T, J, 3) world joint positions in file units; with ``end_sites`` the End Sites are

@@ -327,7 +327,8 @@ def _fit(local, targets, weights, prior, has_prior, alpha, iterations, rtol, mu,
         unit = total / n_j + 1e-12
         floor = max(atol2 * total, 1e-30)
         m = mu[t]
-        for _ in range(iterations):
+        # a start already solved to rounding takes no step: every step would fail on noise
+        for _ in range(iterations if cost > floor else 0):
             diag = m * unit
             if has_prior:
                 diag = diag + alpha

@@ -499,7 +499,8 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     rotations in weakly determined directions cost something), accepts only steps that lower
     its own cost (mu / 3 after a success, down to ``MIN_DAMPING``; mu * 10 after a failure),
     and leaves the batch once a step gains less than ``rtol`` of its cost, or once its cost
-    is below ``FIT_ATOL**2`` times its summed weight (solved to rounding).
+    is below ``FIT_ATOL**2`` times its summed weight (solved to rounding; a start already
+    there takes no step).
 
     local: (T, J, 3, 3) start; targets: (T, J, 3); weights: (T, J) (the root's is ignored:
     it sits at the origin); prior: (T, J, 3, 3) or None; damping: the (T,) state an earlier
@@ -555,7 +556,7 @@ def _fit_chunk(local, targets, weights, topo, iterations, prior, alpha, rtol, mu
     n = local.shape[-1]
     unit = weights.mean(axis=0) + 1e-12  # (T,) damping unit
     floor = np.maximum(FIT_ATOL ** 2 * weights.sum(axis=0), 1e-30)  # (T,) cost solved to rounding
-    active = np.arange(n)
+    active = np.flatnonzero(cost > floor)  # a start solved to rounding takes no step
     for _ in range(iterations):
         if active.size == 0:
             break

@@ -265,6 +265,24 @@ def test_bvh_positions_are_the_reference_loop_bit_for_bit():
         np.testing.assert_allclose(pos[:, J + e], ref_pos[:, parent] + ref_rot[:, parent] @ offset, atol=1e-12)
 
 
+def test_fk_with_local_gives_local_rotations_bit_for_bit():
+    """The local rotations ``fk(with_local=True)`` takes from its own pass over the channels
+    are :meth:`local_rotations`' to the bit, with two rotation orders in the file and over
+    several frame blocks (600 frames, the last block partial); the other two items are
+    ``fk()``'s."""
+    text = cmu_style_bvh(n_frames=600, fps=120, seed=5)
+    joint = "CHANNELS 3 Zrotation Yrotation Xrotation"
+    head, sep, rest = text.partition(joint)
+    head2, sep2, rest2 = rest.partition(joint)
+    text = head + sep + head2 + "CHANNELS 3 Xrotation Yrotation Zrotation" + rest2  # the second joint's order
+    b = bvh.loads(text)
+    assert len(b.skeleton._rot_groups) == 2
+    pos, rot, local = b.fk(with_local=True)
+    assert np.array_equal(bits(local), bits(b.local_rotations()))
+    pos0, rot0 = b.fk()
+    assert np.array_equal(bits(pos), bits(pos0)) and np.array_equal(bits(rot), bits(rot0))
+
+
 def test_positions_skip_leaf_rotations_and_give_fk_s_positions_bit_for_bit():
     b = bvh.loads(cmu_style_bvh(n_frames=300, fps=120, seed=8))
     sk = b.skeleton

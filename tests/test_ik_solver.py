@@ -323,10 +323,11 @@ def test_denoise_of_the_150_joint_chain_file_runs_in_2_gb_of_address_space(tmp_p
     assert result.skeleton.n_joints == 150 and result.n_frames == 3
 
 
-def test_a_frame_the_start_already_fits_leaves_after_one_step(path):
+def test_a_frame_the_start_already_fits_takes_no_step(path):
     """Targets the skeleton reaches exactly, far from the origin so that rounding leaves a
-    residual of about 1e-15 m: each such frame leaves after its first step (its damping rose
-    once, from the floor), the frames that need the steps take them, and the fit is exact."""
+    residual of about 1e-15 m: each such frame takes no step (its rotations and its damping
+    are the start's, bit for bit), the frames that need the steps take them, and the fit is
+    exact."""
     skeleton = SKELETONS["synthetic21"]
     topo = solver.Topology.of(skeleton)
     rng = np.random.default_rng(3)
@@ -337,8 +338,8 @@ def test_a_frame_the_start_already_fits_leaves_after_one_step(path):
     start = local.copy()
     start[6:] = exp_so3(rng.normal(size=(t - 6, n, 3)) * 0.05)  # the second half must move
     out, mu, pos = solver.fit_frames(start, target, np.ones((t, n)), topo, iterations=10, with_positions=True)
-    assert np.all(mu[:6] <= solver.MIN_DAMPING * 10)
-    assert np.abs(out[:6] - start[:6]).max() < 1e-12
+    assert np.all(mu[:6] == solver.MIN_DAMPING)
+    assert np.array_equal(out[:6], start[:6])
     assert np.abs(pos - target).max() < 1e-6
     assert not np.array_equal(out[6:], start[6:])
 

@@ -113,8 +113,7 @@ def positions_to_bvh(b: bvhfile.BVH, world_body: np.ndarray, skeleton: Skeleton,
     mask = np.ones((t, len(body)), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     notes: List[str] = []
 
-    local_in = b.local_rotations()
-    world_in, glob_in = b.fk()
+    world_in, glob_in, local_in = b.fk(with_local=True)
     parent = int(sk.parents[ref])
     if parent >= 0:  # the ancestors are kept as they are: their world transform is the input's
         anc_rot, anc_pos = glob_in[:, parent], world_in[:, parent]
@@ -123,7 +122,8 @@ def positions_to_bvh(b: bvhfile.BVH, world_body: np.ndarray, skeleton: Skeleton,
 
     # IK in the benchmark's terms: root-relative metres; the root's rotation is its world one.
     rel = (world_body - world_body[:, :1]) * scale
-    init = local_in[:, body].copy()
+    every = np.array_equal(body, np.arange(sk.n_joints))
+    init = local_in if every else local_in[:, body]  # this function's own either way
     init[:, 0] = glob_in[:, ref]
     options = {**WRITER_IK, **(ik_options or {}), "fps": b.fps}
     # Where an entry is not to be fitted the swing aims at the input's own pose instead.
