@@ -20,7 +20,7 @@ from typing import Optional
 import numba
 import numpy as np
 
-from mocapbench.compiled import JIT
+from mocapbench.compiled import JIT, split
 
 
 @numba.njit(**JIT)
@@ -413,10 +413,17 @@ def fit_frames_compiled(local, targets, weights, topo, iterations, prior, alpha,
     positions = np.empty(local.shape[:2] + (3,))
     has_child = np.zeros(topo.n_joints, dtype=np.bool_)
     has_child[topo.solvable] = True
-    _fit(local, np.ascontiguousarray(targets, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64),
-         pri, has_prior, float(alpha), int(iterations), float(rtol), mu, positions, np.asarray(topo.parents, np.int64),
-         np.ascontiguousarray(topo.offsets, dtype=np.float64), has_child, np.asarray(topo.leaves, np.int64),
-         int(topo.root), *topo.kernel_tables, float(min_damping), float(atol) ** 2)
+    targets = np.ascontiguousarray(targets, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    tables = (np.asarray(topo.parents, np.int64), np.ascontiguousarray(topo.offsets, dtype=np.float64), has_child,
+              np.asarray(topo.leaves, np.int64), int(topo.root), *topo.kernel_tables, float(min_damping),
+              float(atol) ** 2)
+
+    def part(lo, hi):  # frames are independent: parts on threads give the same bits
+        _fit(local[lo:hi], targets[lo:hi], weights[lo:hi], pri[lo:hi] if has_prior else pri, has_prior, float(alpha),
+             int(iterations), float(rtol), mu[lo:hi], positions[lo:hi], *tables)
+
+    split(part, local.shape[0])
     return positions
 
 
@@ -722,8 +729,15 @@ def swing_compiled(local, targets: np.ndarray, weights: np.ndarray, parents: np.
     idx = np.concatenate([np.asarray(k, dtype=np.int64) for k in kids]) if ptr[-1] else np.zeros(0, np.int64)
     t, n = np.shape(targets)[:2]
     out = np.empty((t, n, 3, 3))
-    start = np.zeros((1, 1, 3, 3)) if local is None else np.ascontiguousarray(local, dtype=np.float64)
-    _swing(start, local is None, np.ascontiguousarray(targets, dtype=np.float64),
-           np.ascontiguousarray(weights, dtype=np.float64), np.asarray(parents, dtype=np.int64),
-           np.ascontiguousarray(offsets, dtype=np.float64), ptr, idx, bool(from_fk), out)
+    identity = local is None
+    start = np.zeros((1, 1, 3, 3)) if identity else np.ascontiguousarray(local, dtype=np.float64)
+    targets = np.ascontiguousarray(targets, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    parents, offsets = np.asarray(parents, dtype=np.int64), np.ascontiguousarray(offsets, dtype=np.float64)
+
+    def part(lo, hi):  # frames are independent: parts on threads give the same bits
+        _swing(start if identity else start[lo:hi], identity, targets[lo:hi], weights[lo:hi], parents, offsets, ptr,
+               idx, bool(from_fk), out[lo:hi])
+
+    split(part, t)
     return out

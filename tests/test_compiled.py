@@ -1,6 +1,9 @@
 """The one helper behind every compiled kernel (mocapbench.compiled)."""
 
+import os
 import sys
+import threading
+import time
 
 import pytest
 
@@ -55,3 +58,51 @@ def test_loaded_gives_a_kernel_module_only_once_it_is_imported(monkeypatch):
     assert compiled.loaded(bvh_numbers.KERNELS) is None
     bvh_numbers.parse_block(data, 2, 2)
     assert calls == [(2, 2)]
+
+
+# -- threads: long kernel calls split into parts ---------------------------------------------
+def test_threads_follow_the_environment_and_refuse_a_bad_value(monkeypatch):
+    monkeypatch.setenv("MOCAPBENCH_THREADS", "3")
+    assert compiled.threads() == 3
+    monkeypatch.delenv("MOCAPBENCH_THREADS")
+    assert compiled.threads() == len(os.sched_getaffinity(0))
+    for bad in ("0", "-2", "two"):
+        monkeypatch.setenv("MOCAPBENCH_THREADS", bad)
+        with pytest.raises(ValueError, match="MOCAPBENCH_THREADS"):
+            compiled.threads()
+
+
+@pytest.mark.parametrize("threads, n, min_part, parts", [
+    ("1", 10_000, 100, 1), ("4", 10_000, 100, 4), ("4", 250, 100, 2), ("4", 99, 100, 1), ("3", 0, 1, 0),
+])
+def test_split_covers_every_item_once_in_at_most_threads_parts(monkeypatch, threads, n, min_part, parts):
+    """Contiguous parts that tile range(n): as many as the threads allow with at least
+    ``min_part`` items each (none for no items), run on threads when several."""
+    monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+    seen, names = [], set()
+
+    def run(lo, hi):
+        seen.append((lo, hi))
+        names.add(threading.current_thread().name)
+
+    compiled.split(run, n, min_part)
+    seen.sort()
+    assert len(seen) == parts
+    assert [i for lo, hi in seen for i in range(lo, hi)] == list(range(n))
+    assert all(hi - lo >= min_part for lo, hi in seen) or parts <= 1
+    assert (threading.main_thread().name in names) == (parts == 1)  # several parts: on the pool's threads
+
+
+def test_a_failing_part_raises_after_every_part_has_run(monkeypatch):
+    monkeypatch.setenv("MOCAPBENCH_THREADS", "2")
+    done = []
+
+    def run(lo, hi):
+        if lo == 0:
+            raise RuntimeError("part 0 failed")
+        time.sleep(0.05)
+        done.append(lo)
+
+    with pytest.raises(RuntimeError, match="part 0 failed"):
+        compiled.split(run, 10, 1)
+    assert done == [5]

@@ -432,3 +432,31 @@ def test_the_compiled_swing_starts_are_the_numpy_ones(name, monkeypatch):
         got_dir = np.einsum("tab,b->ta", glob[:, j], offsets[k])
         cos = np.einsum("ta,ta->t", want, got_dir) / np.linalg.norm(want, axis=1) / np.linalg.norm(got_dir, axis=1)
         np.testing.assert_allclose(cos, 1.0, atol=1e-12)
+
+
+def test_the_compiled_fit_and_swing_give_the_same_bits_on_any_number_of_threads(monkeypatch):
+    """Frames are independent: split over 1, 2 or 3 threads (parts of 7 frames and more) the
+    fit (its rotations, damping and positions) and the writer's swing are the same bits."""
+    from mocapbench.retarget import swing_towards
+
+    _kernels_or_skip()
+    skeleton = SKELETONS["synthetic21"]
+    topo = solver.Topology.of(skeleton)
+    rng = np.random.default_rng(21)
+    t, n = 50, skeleton.n_joints
+    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.4)
+    target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, 0.02, (t, n, 3))
+    weights = rng.uniform(0.0, 1.0, (t, n))
+    start = exp_so3(rng.normal(size=(t, n, 3)) * 0.2)
+    monkeypatch.setattr(solver, "MIN_WORK", 0)
+    monkeypatch.setattr("mocapbench.retarget.MIN_WORK", 0)
+    monkeypatch.setattr(compiled, "MIN_PART", 7)
+    results = []
+    for threads in ("1", "2", "3"):
+        monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+        fit = solver.fit_frames(start, target, weights, topo, iterations=6, prior=start, alpha=1e-3,
+                                with_positions=True)
+        results.append(fit + (swing_towards(start, target, skeleton),))
+    for other in results[1:]:
+        for a, b in zip(results[0], other):
+            assert np.array_equal(a, b)

@@ -29,6 +29,20 @@ def test_bone_spread_hand_worked():
     assert np.isnan(spread[0]) and spread[1] == pytest.approx(0.0) and spread[2] == pytest.approx(0.1)
 
 
+def test_speeds_accelerations_and_bones_hand_worked():
+    """A joint moving 3 mm along x and 4 mm along y per frame at 100 fps: 0.5 m/s, no
+    acceleration until it stops, then 0.5 / 0.01 = 50 m/s^2 at the stop."""
+    fps = 100.0
+    x = _still(6)
+    steps = np.array([0, 1, 2, 3, 3, 3])[:, None] * np.array([0.003, 0.004, 0.0])
+    x[:, 2] += steps
+    np.testing.assert_allclose(dg.speeds(x, fps)[:, 2], [0.5, 0.5, 0.5, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(dg.accelerations(x, fps)[:, 2], [0.0, 0.0, 50.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(dg.bone_lengths(x, PARENTS)[:, 1], 0.3, atol=1e-12)
+    np.testing.assert_allclose(dg.bone_lengths(x, PARENTS)[:, 2], np.hypot(0.2 + steps[:, 1], steps[:, 0]),
+                               atol=1e-12)
+
+
 def test_jitter_is_the_band_above_the_cutoff():
     fps, t = 100.0, 200
     time = np.arange(t) / fps

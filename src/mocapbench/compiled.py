@@ -12,6 +12,12 @@ job takes them, the import being paid. That is for kernels that give numpy's bit
 agrees with numpy to rounding only (the IK start, the PCA solve, the Kalman recursions)
 chooses by the work's size alone, so that a result never depends on what the process ran
 before.
+
+Kernels release the GIL, so a long call whose items (frames, joints) are independent is split
+into contiguous parts run on threads (:func:`split`), one per CPU this process may use
+(:func:`threads`; ``MOCAPBENCH_THREADS`` sets the number, and the leaderboard's worker
+processes take 1, being one per CPU already). Each item is computed by the same operations
+whatever part it falls in, so the result does not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -19,8 +25,9 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from types import ModuleType
-from typing import Optional, Set
+from typing import Callable, List, Optional, Set
 
 #: Elements of work (values parsed, joint-frames solved) from which a caller uses its
 #: compiled kernel: numba's import and the load of cached kernels cost a few tenths of a
@@ -31,6 +38,9 @@ MIN_WORK = 4096
 JIT = {"cache": True, "nogil": True}
 
 _ABSENT: Set[str] = set()  # kernel modules that did not import (numba missing)
+
+#: Items (frames, joints) below which one part of a split call is not worth a thread.
+MIN_PART = 2048
 
 
 def enabled() -> bool:
@@ -56,3 +66,44 @@ def loaded(module: str) -> Optional[ModuleType]:
     are on), else None: for work below :data:`MIN_WORK`, which should not pay numba's import
     but loses nothing by taking kernels that are there (they give numpy's values)."""
     return sys.modules.get(module) if enabled() and module not in _ABSENT else None
+
+
+def threads() -> int:
+    """Threads a kernel call may be split over: ``MOCAPBENCH_THREADS`` where set (a positive
+    integer), else the CPUs this process may run on (its affinity: ``taskset -c 1`` gives 1)."""
+    value = os.environ.get("MOCAPBENCH_THREADS", "").strip()
+    if value:
+        try:
+            n = int(value)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ValueError(f"MOCAPBENCH_THREADS must be a positive integer, got {value!r}")
+        return n
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # no affinity on this platform
+        return os.cpu_count() or 1
+
+
+def split(run: Callable[[int, int], None], n: int, min_part: Optional[int] = None) -> None:
+    """``run(lo, hi)`` over contiguous parts of ``range(n)`` that cover it once: up to
+    :func:`threads` parts of at least ``min_part`` items (:data:`MIN_PART` by default), on
+    threads when more than one (the
+    caller's kernel releases the GIL and writes each item's results in place). A part's
+    error is raised here, after every part has finished."""
+    parts = max(1, min(threads(), n // max(1, MIN_PART if min_part is None else min_part)))
+    if parts == 1:
+        if n:
+            run(0, n)
+        return
+    bounds = [n * k // parts for k in range(parts + 1)]
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        futures = [pool.submit(run, bounds[k], bounds[k + 1]) for k in range(parts)]
+        errors: List[BaseException] = []
+        for f in futures:
+            exc = f.exception()
+            if exc is not None:
+                errors.append(exc)
+    if errors:
+        raise errors[0]

@@ -57,12 +57,18 @@ def _check(x: np.ndarray, name: str) -> np.ndarray:
     return x
 
 
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Length of each 3-vector on the last axis (einsum: several times faster than
+    ``np.linalg.norm`` on so short an axis)."""
+    return np.sqrt(np.einsum("...c,...c->...", v, v))
+
+
 def bone_lengths(x: np.ndarray, parents: Sequence[int]) -> np.ndarray:
     """(T, J) distance of every joint to its parent; NaN for the root."""
     parents = np.asarray(parents)
     out = np.full(x.shape[:2], np.nan)
     child = np.flatnonzero(parents >= 0)
-    out[:, child] = np.linalg.norm(x[:, child] - x[:, parents[child]], axis=-1)
+    out[:, child] = _norm(x[:, child] - x[:, parents[child]])
     return out
 
 
@@ -78,12 +84,12 @@ def bone_spread(x: np.ndarray, parents: Sequence[int], lengths: Optional[np.ndar
 
 def speeds(x: np.ndarray, fps: float) -> np.ndarray:
     """(T-1, J) speed between consecutive frames, m/s."""
-    return np.linalg.norm(np.diff(x, axis=0), axis=-1) * fps
+    return _norm(np.diff(x, axis=0)) * fps
 
 
 def accelerations(x: np.ndarray, fps: float) -> np.ndarray:
     """(T-2, J) magnitude of the second difference, m/s^2."""
-    return np.linalg.norm(np.diff(x, n=2, axis=0), axis=-1) * fps * fps
+    return _norm(np.diff(x, n=2, axis=0)) * fps * fps
 
 
 def robust_threshold(values: np.ndarray, min_margin: float) -> np.ndarray:
@@ -105,25 +111,33 @@ def _frames_touching(flags: np.ndarray, n_frames: int, lag: int) -> np.ndarray:
 
 def outlier_frames(x: np.ndarray, fps: float, speed_thr: np.ndarray, accel_thr: np.ndarray):
     """((T, J), (T, J)) frames with a speed, and with an acceleration, above the thresholds."""
-    t = len(x)
-    fast = _frames_touching(speeds(x, fps) > speed_thr, t, 1)
-    jerk = _frames_touching(accelerations(x, fps) > accel_thr, t, 2)
-    return fast, jerk
+    return _outlier_flags(speeds(x, fps), accelerations(x, fps), len(x), speed_thr, accel_thr)
+
+
+def _outlier_flags(speed, accel, n_frames, speed_thr, accel_thr):
+    """:func:`outlier_frames` from the track's speeds and accelerations."""
+    return _frames_touching(speed > speed_thr, n_frames, 1), _frames_touching(accel > accel_thr, n_frames, 2)
 
 
 def split_bands(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ):
     """(low, high) with ``low + high == x``: ``high`` the content of each (T, ...) track above
     ``cutoff_hz`` (FFT, after removing the line through the first and last frames, so the
     wrap-around has no step), ``low`` the rest, the line included."""
+    high = high_band(x, fps, cutoff_hz)
+    return x - high, high
+
+
+def high_band(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ) -> np.ndarray:
+    """``split_bands(x)[1]``: the content of each (T, ...) track above ``cutoff_hz``."""
     t = len(x)
     if t < 4:
-        return x.copy(), np.zeros_like(x)
+        return np.zeros_like(x)
     ramp = np.linspace(0.0, 1.0, t).reshape((t,) + (1,) * (x.ndim - 1))
-    line = x[:1] + ramp * (x[-1:] - x[:1])
-    spec = np.fft.rfft(x - line, axis=0)
-    spec[np.fft.rfftfreq(t, d=1.0 / fps) <= cutoff_hz] = 0.0
-    high = np.fft.irfft(spec, n=t, axis=0)
-    return x - high, high
+    detrended = x - x[:1]
+    detrended -= ramp * (x[-1:] - x[:1])  # x minus the line through its first and last frames
+    spec = np.fft.rfft(detrended, axis=0)
+    spec[: np.count_nonzero(np.fft.rfftfreq(t, d=1.0 / fps) <= cutoff_hz)] = 0.0  # the frequencies ascend
+    return np.fft.irfft(spec, n=t, axis=0)
 
 
 def jitter_rms(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ, high: Optional[np.ndarray] = None) -> np.ndarray:
@@ -131,7 +145,7 @@ def jitter_rms(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ, high: Op
     ``split_bands(x)[1]`` where the caller has it."""
     if len(x) < 4:
         return np.zeros(x.shape[1])
-    high = split_bands(x, fps, cutoff_hz)[1] if high is None else high
+    high = high_band(x, fps, cutoff_hz) if high is None else high
     return np.sqrt((high ** 2).sum(axis=-1).mean(axis=0))
 
 
@@ -181,20 +195,22 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
     names = list(names) if names is not None else [f"joint {i}" for i in range(j)]
     if len(names) != j or len(parents) != j:
         raise ValueError(f"{j} joints but {len(names)} names and {len(parents)} parents")
-    speed_thr = robust_threshold(speeds(before, fps), MIN_SPEED_MARGIN)
-    accel_thr = robust_threshold(accelerations(before, fps), MIN_ACCEL_MARGIN)
+    speed_before, accel_before = speeds(before, fps), accelerations(before, fps)
+    speed_thr = robust_threshold(speed_before, MIN_SPEED_MARGIN)
+    accel_thr = robust_threshold(accel_before, MIN_ACCEL_MARGIN)
     counts, flags = {}, {}
     for label, x in (("before", before), ("after", after)):
-        flags[label] = outlier_frames(x, fps, speed_thr, accel_thr)
+        sp, ac = (speed_before, accel_before) if label == "before" else (speeds(x, fps), accelerations(x, fps))
+        flags[label] = _outlier_flags(sp, ac, t, speed_thr, accel_thr)
         counts[label] = (flags[label][0].sum(axis=0), flags[label][1].sum(axis=0))
     lengths = {"before": bone_lengths(before, parents), "after": bone_lengths(after, parents)}
     spread = {k: bone_spread(x, parents, lengths[k]) for k, x in (("before", before), ("after", after))}
-    high = {k: split_bands(x, fps, cutoff_hz)[1] for k, x in (("before", before), ("after", after))}
+    high = {k: high_band(x, fps, cutoff_hz) for k, x in (("before", before), ("after", after))}
     jitter = {k: jitter_rms(x, fps, cutoff_hz, high[k]) for k, x in (("before", before), ("after", after))}
-    change = np.linalg.norm(after - before, axis=-1)  # (T, J) metres
+    change = _norm(after - before)  # (T, J) metres
     # The change below the cut-off: split_bands is linear, so the low band of after - before
     # is the difference of the two low bands.
-    motion = np.linalg.norm((after - high["after"]) - (before - high["before"]), axis=-1)
+    motion = _norm((after - high["after"]) - (before - high["before"]))
     worst = change.argmax(axis=0) if t else np.zeros(j, dtype=int)
 
     per_joint = []
@@ -217,7 +233,7 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
     clean_change = float(change[clean].mean() * 1000) if clean.any() else None
     clean_motion = float(motion[clean].mean() * 1000) if clean.any() else None
     root_change = change[:, 0] * 1000
-    path = {k: float(np.linalg.norm(np.diff(x[:, 0], axis=0), axis=-1).sum()) for k, x in
+    path = {k: float(_norm(np.diff(x[:, 0], axis=0)).sum()) for k, x in
             (("before", before), ("after", after))}
     out = {
         "frames": t, "joints": j, "fps": float(fps),

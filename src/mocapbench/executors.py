@@ -61,6 +61,14 @@ def _watch_parent(parent: int, interval: float = WATCH_INTERVAL) -> None:
     threading.Thread(target=watch, name="mocapbench-parent-watch", daemon=True).start()
 
 
+def _start_worker(parent: int) -> None:
+    """Worker initializer: the parent watch, and compiled kernels on one thread
+    (:func:`mocapbench.compiled.threads`) unless ``MOCAPBENCH_THREADS`` says otherwise: the
+    workers are one per CPU already."""
+    os.environ.setdefault("MOCAPBENCH_THREADS", "1")
+    _watch_parent(parent)
+
+
 class ProcessExecutor(SerialExecutor):
     def __init__(self, workers: Optional[int] = None):
         self.workers = workers or os.cpu_count() or 1
@@ -69,7 +77,7 @@ class ProcessExecutor(SerialExecutor):
     def __enter__(self):
         # spawn: workers never inherit a parent's torch or BLAS thread state
         self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                        initializer=_watch_parent, initargs=(os.getpid(),))
+                                        initializer=_start_worker, initargs=(os.getpid(),))
         return self
 
     def __exit__(self, *exc):
