@@ -32,7 +32,7 @@ from typing import Optional
 import numba
 import numpy as np
 
-from mocapbench.compiled import JIT
+from mocapbench.compiled import JIT, split
 
 #: Tokens per block that the kernel first makes room for handing to ``float()``; a block with
 #: more (long mantissas everywhere) is parsed once more with room for all of them.
@@ -444,7 +444,19 @@ def format_block_compiled(motion: np.ndarray, digits: int) -> Optional[bytes]:
     ten); NaN, infinities and the few exponents where that power is inexact go to Python."""
     if not 1 <= digits <= MAX_WRITE_DIGITS:
         return None
-    flat = np.ascontiguousarray(motion, dtype=np.float64).ravel()
+    motion = np.ascontiguousarray(motion, dtype=np.float64)
+    pieces: list = []
+
+    def part(lo, hi):  # frames are independent lines of text
+        pieces.append((lo, _format_rows(motion[lo:hi], digits)))
+
+    split(part, motion.shape[0])
+    return b"".join(text for _, text in sorted(pieces, key=lambda p: p[0]))
+
+
+def _format_rows(motion: np.ndarray, digits: int) -> bytes:
+    """:func:`format_block_compiled`'s text of the frames ``motion``."""
+    flat = motion.ravel()
     n_channels = motion.shape[1]
     fmt = f"%.{digits}g"
     out = np.empty(min(_WRITE_CHUNK, flat.size * _SLOT + _SLOT), dtype=np.uint8)

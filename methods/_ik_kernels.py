@@ -20,7 +20,7 @@ from typing import Optional
 import numba
 import numpy as np
 
-from mocapbench.compiled import JIT, split
+from mocapbench.compiled import JIT, joint_part, split
 
 
 @numba.njit(**JIT)
@@ -428,8 +428,8 @@ def fit_frames_compiled(local, targets, weights, topo, iterations, prior, alpha,
 
 
 @numba.njit(**JIT)
-def _tracks(gram, y, weights, anchor, anchor_weight, has_anchor, out):
-    """Per joint j, the banded system ``(gram + diag(w_j + anchor_weight)) z = w_j y_j +
+def _tracks(gram, y, weights, anchor, anchor_weight, has_anchor, out, j0, j1):
+    """Per joint j of ``j0 <= j < j1``, the banded system ``(gram + diag(w_j + anchor_weight)) z = w_j y_j +
     anchor_weight anchor_j`` (without ``has_anchor`` the anchor's term is left out) solved
     into ``out[:, j]``; ``y`` is not read where its weight is 0: LAPACK's ``pbsv`` for a band of two
     (``dpbtf2``'s column Cholesky, its reciprocal scaling and rank-one update, then the two
@@ -440,49 +440,53 @@ def _tracks(gram, y, weights, anchor, anchor_weight, has_anchor, out):
     the frames are the outer loop and the joints, independent, the inner one (their chains
     of square roots and divisions overlap); the factor's column t and the forward solve's
     frame t in one pass. Returns the first joint whose matrix is not positive definite, or -1."""
-    T, J = weights.shape
-    d0 = np.empty((T, J))
-    d1 = np.empty((T, J))
-    d2 = np.empty((T, J))
+    T = weights.shape[0]
+    nj = j1 - j0
+    d0 = np.empty((T, nj))  # column i: joint j0 + i
+    d1 = np.empty((T, nj))
+    d2 = np.empty((T, nj))
     for t in range(T):
-        for j in range(J):
-            d0[t, j] = gram[0, t] + (weights[t, j] + anchor_weight)
-            d1[t, j] = gram[1, t]
-            d2[t, j] = gram[2, t]
+        for i in range(nj):
+            j = j0 + i
+            d0[t, i] = gram[0, t] + (weights[t, j] + anchor_weight)
+            d1[t, i] = gram[1, t]
+            d2[t, i] = gram[2, t]
             for k in range(3):
                 v = weights[t, j] * y[t, j, k] if weights[t, j] != 0.0 else 0.0
                 out[t, j, k] = v + anchor_weight * anchor[t, j, k] if has_anchor else v
     for t in range(T):
-        for j in range(J):
-            if not d0[t, j] > 0.0:
+        for i in range(nj):
+            j = j0 + i
+            if not d0[t, i] > 0.0:
                 return j
-            a = np.sqrt(d0[t, j])
-            d0[t, j] = a
+            a = np.sqrt(d0[t, i])
+            d0[t, i] = a
             r = 1.0 / a
             if t + 1 < T:
-                l1 = d1[t, j] * r
-                d1[t, j] = l1
-                d0[t + 1, j] += l1 * -l1
+                l1 = d1[t, i] * r
+                d1[t, i] = l1
+                d0[t + 1, i] += l1 * -l1
                 if t + 2 < T:
-                    l2 = d2[t, j] * r
-                    d2[t, j] = l2
-                    d1[t + 1, j] += l2 * -l1
-                    d0[t + 2, j] += l2 * -l2
+                    l2 = d2[t, i] * r
+                    d2[t, i] = l2
+                    d1[t + 1, i] += l2 * -l1
+                    d0[t + 2, i] += l2 * -l2
             for k in range(3):  # L x = b, frame t
                 x = out[t, j, k] / a
                 out[t, j, k] = x
                 if t + 1 < T:
-                    out[t + 1, j, k] -= x * d1[t, j]
+                    out[t + 1, j, k] -= x * d1[t, i]
                     if t + 2 < T:
-                        out[t + 2, j, k] -= x * d2[t, j]
+                        out[t + 2, j, k] -= x * d2[t, i]
     for t in range(T - 1, -1, -1):  # L^T z = x
-        for j in range(J):
+        for i in range(nj):
+            j = j0 + i
             for k in range(3):
                 if t + 2 < T:  # minus the dot product, summed from the diagonal out
-                    out[t, j, k] -= d1[t, j] * out[t + 1, j, k] + d2[t, j] * out[t + 2, j, k]
+                    out[t, j, k] -= d1[t, i] * out[t + 1, j, k] + d2[t, i] * out[t + 2, j, k]
                 elif t + 1 < T:
-                    out[t, j, k] -= d1[t, j] * out[t + 1, j, k]
-                out[t, j, k] /= d0[t, j]
+                    out[t, j, k] -= d1[t, i] * out[t + 1, j, k]
+                out[t, j, k] /= d0[t, i]
     return -1
 
 
@@ -496,10 +500,18 @@ def tracks_compiled(gram: np.ndarray, y: np.ndarray, weights: np.ndarray, anchor
     if not has_anchor and anchor_weight != 0.0:
         raise ValueError("an anchor weight needs an anchor")
     anchor = np.ascontiguousarray(anchor, dtype=np.float64) if has_anchor else np.zeros((1, 1, 3))
-    bad = _tracks(np.ascontiguousarray(gram), np.ascontiguousarray(y, dtype=np.float64),
-                  np.ascontiguousarray(weights, dtype=np.float64), anchor, float(anchor_weight), has_anchor, out)
-    if bad >= 0:
-        raise np.linalg.LinAlgError(f"the track of joint {bad} is not positive definite")
+    gram, y = np.ascontiguousarray(gram), np.ascontiguousarray(y, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    bad: list = []
+
+    def part(lo, hi):  # joints are independent: parts on threads give the same bits
+        j = _tracks(gram, y, weights, anchor, float(anchor_weight), has_anchor, out, lo, hi)
+        if j >= 0:
+            bad.append(j)
+
+    split(part, weights.shape[1], joint_part(weights.shape[0]))
+    if bad:
+        raise np.linalg.LinAlgError(f"the track of joint {min(bad)} is not positive definite")
     return out
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from mocapbench.compiled import JIT
+from mocapbench.compiled import JIT, joint_part, split
 
 
 def _c64(a) -> np.ndarray:
@@ -201,18 +201,18 @@ def _inverse(m, n, out):
 
 
 @numba.njit(**JIT)
-def _rts(x, P_table, index, FT, FF, Q, xs):
-    """The RTS smoother's backward pass (``_kalman_core.rts_smooth``): the gains ``G = P F'
-    (F P F' + Q)^-1`` once per covariance table entry, then ``xs_t = G_t xs_{t+1} + (x_t - G_t F
-    x_t)`` from the last frame (where G = 0) back to the first."""
+def _rts(x, P_table, index, FT, FF, Q, xs, j0, j1):
+    """The RTS smoother's backward pass (``_kalman_core.rts_smooth``) for the joints ``j0 <= j
+    < j1``: the gains ``G = P F' (F P F' + Q)^-1`` once per covariance table entry, then ``xs_t
+    = G_t xs_{t+1} + (x_t - G_t F x_t)`` from the last frame (where G = 0) back to the first."""
     n_t, n_j, _, n = x.shape
     n_k = P_table.shape[0]
     nn = n * n
-    G = np.empty((n_k, n_j, nn))
+    G = np.empty((n_k, n_j, nn))  # only the rows j0:j1 are filled and read
     Pp, inv, pft = np.empty(nn), np.empty(nn), np.empty(nn)
     fx, gfx = np.empty(n), np.empty(n)
     for k in range(n_k):
-        for j in range(n_j):
+        for j in range(j0, j1):
             P = P_table[k, j]
             for e in range(nn):  # predict_cov
                 acc = P[0] * FF[0, e]
@@ -232,10 +232,10 @@ def _rts(x, P_table, index, FT, FF, Q, xs):
                     for c in range(1, n):
                         acc += pft[a * n + c] * inv[c * n + b]
                     G[k, j, a * n + b] = acc
-    xs[n_t - 1] = x[n_t - 1]
+    xs[n_t - 1, j0:j1] = x[n_t - 1, j0:j1]
     for t in range(n_t - 2, -1, -1):
         g = G[index[t]]
-        for j in range(n_j):
+        for j in range(j0, j1):
             for c in range(3):
                 for i in range(n):  # F x_t
                     acc = x[t, j, c, 0] * FT[0, i]
@@ -260,5 +260,10 @@ def rts_compiled(x, P_table, index, FT, FF, Q) -> np.ndarray:
     F)' and Q (J, n*n)."""
     x = _c64(x)
     xs = np.empty_like(x)
-    _rts(x, _c64(P_table), np.ascontiguousarray(index, dtype=np.int64), _c64(FT), _c64(FF), _c64(Q), xs)
+    tables = (_c64(P_table), np.ascontiguousarray(index, dtype=np.int64), _c64(FT), _c64(FF), _c64(Q))
+
+    def part(lo, hi):  # joints are independent: parts on threads give the same bits
+        _rts(x, *tables, xs, lo, hi)
+
+    split(part, x.shape[1], joint_part(x.shape[0]))
     return xs

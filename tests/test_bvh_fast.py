@@ -431,6 +431,20 @@ def test_the_compiled_writer_gives_pythons_text_for_every_kind_of_value(digits):
     assert _kernels().format_block_compiled(motion, digits) == _python_text(motion, digits)
 
 
+@pytest.mark.parametrize("threads", ["2", "3"])
+def test_the_compiled_writer_gives_the_same_text_on_threads(monkeypatch, threads):
+    """Frames split into parts of 100 and more (the values left to Python, NaN and the
+    infinities, fall in several parts): Python's text, in frame order."""
+    from mocapbench import compiled
+
+    motion = _awkward_values()
+    odd = motion[~np.isfinite(motion).all(axis=1)]
+    motion = np.concatenate([odd, motion, odd])  # first, middle and last parts
+    monkeypatch.setattr(compiled, "MIN_PART", 100)
+    monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+    assert _kernels().format_block_compiled(motion, 10) == _python_text(motion, 10)
+
+
 def test_the_compiled_writer_leaves_precisions_it_cannot_round_exactly_to_python():
     motion = _awkward_values()[:50]
     assert _kernels().format_block_compiled(motion, 16) is None and _kernels().format_block_compiled(motion, 0) is None

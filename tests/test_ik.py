@@ -167,6 +167,27 @@ def test_the_compiled_track_solves_as_lapack_does(t, monkeypatch):
     np.testing.assert_allclose(got[:, 3], ref[:, 3], rtol=0, atol=1e-6 * max(1.0, np.abs(ref[:, 3]).max()))
 
 
+def test_the_compiled_tracks_give_the_same_bits_on_any_number_of_threads(monkeypatch):
+    """Joints are independent: split over 1, 2 or 3 threads (parts of one joint and more) the
+    tracks are the same bits; a singular joint in the last part is still the one named."""
+    kernels = _track_kernels()
+    rng = np.random.default_rng(8)
+    t = 300
+    y, anchor = rng.normal(size=(t, 7, 3)), rng.normal(size=(t, 7, 3))
+    w = rng.uniform(0, 1, (t, 7)) * (rng.random((t, 7)) > 0.2)
+    gram = smoothing_weight(5.0, FPS) * second_difference_gram(t)
+    monkeypatch.setattr("mocapbench.methods._ik_kernels.joint_part", lambda n_frames: 1)
+    out = []
+    for threads in ("1", "2", "3"):
+        monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+        out.append(kernels.tracks_compiled(gram, y, w, anchor, 1e-6))
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[0], out[2])
+    w = rng.uniform(0.5, 1.0, (t, 7))
+    w[:, 6] = 0.0  # no data, no anchor, no smoothing: only the last joint's system is singular
+    with pytest.raises(np.linalg.LinAlgError, match="joint 6"):
+        kernels.tracks_compiled(0.0 * gram, y, w, y, 0.0)
+
+
 def test_a_track_that_is_not_positive_definite_is_refused_by_both_paths(monkeypatch):
     kernels = _track_kernels()
     y, w = np.ones((6, 2, 3)), np.ones((6, 2))

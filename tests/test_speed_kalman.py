@@ -196,3 +196,25 @@ def test_compiled_covariances_are_the_numpy_loop(model, monkeypatch):
         np.testing.assert_allclose(fast[1][1, j], K, rtol=1e-12, atol=1e-300)
         np.testing.assert_allclose(fast[0][1, j].reshape(n, n), Pp - np.outer(K, Pp[0]), rtol=1e-11,
                                    atol=1e-12 * np.abs(Pp).max())
+
+
+@pytest.mark.parametrize("model", ["cv", "ca"])
+def test_the_compiled_smoother_pass_gives_the_same_bits_on_any_number_of_threads(model, monkeypatch):
+    """Joints are independent: the backward pass split over 1, 2 or 3 threads (parts of one
+    joint and more) is the same bits, every joint's last frame the filter's own."""
+    from mocapbench import compiled
+
+    kernels_or_skip(core.KERNELS)
+    rng = np.random.default_rng(5)
+    T, J, fps = 400, 5, 60.0
+    z = np.cumsum(rng.normal(0, 0.01, (T, J, 3)), axis=0)
+    mask = rng.random((T, J)) > 0.1
+    res = core.kalman_forward(z, mask, model, 1 / fps, 5.0, 0.003)
+    monkeypatch.setattr(compiled, "joint_part", lambda n_frames: 1)
+    monkeypatch.setattr("mocapbench.methods._kalman_kernels.joint_part", lambda n_frames: 1)
+    out = []
+    for threads in ("1", "2", "3"):
+        monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+        out.append(core.rts_smooth(res, model, 1 / fps, 5.0))
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[0], out[2])
+    np.testing.assert_array_equal(out[2][-1], res.x[-1])

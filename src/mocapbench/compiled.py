@@ -86,6 +86,12 @@ def threads() -> int:
         return os.cpu_count() or 1
 
 
+def joint_part(n_frames: int) -> int:
+    """``min_part`` of :func:`split` for a kernel split over joints (or other columns) of
+    ``n_frames`` frames each: parts of at least :data:`MIN_PART` frames' worth of 64 columns."""
+    return max(1, -(-64 * MIN_PART // max(1, n_frames)))
+
+
 def split(run: Callable[[int, int], None], n: int, min_part: Optional[int] = None) -> None:
     """``run(lo, hi)`` over contiguous parts of ``range(n)`` that cover it once: up to
     :func:`threads` parts of at least ``min_part`` items (:data:`MIN_PART` by default), on
