@@ -36,6 +36,7 @@ import numpy as np
 
 from mocapbench import io as _io
 from mocapbench import compiled
+from mocapbench.compiled import split
 from mocapbench.errors import InputError
 
 from .bvh_numbers import KERNELS, parse_block
@@ -119,6 +120,11 @@ class BVHSkeleton:
             if keep.any():
                 out.append((order, js[keep], cols[keep]))
         return out
+
+    @functools.cached_property
+    def _no_rotation(self) -> np.ndarray:
+        """The joints with no rotation channel (their rotation is the identity)."""
+        return np.flatnonzero(np.array([not o for o in self.rotation_orders], dtype=bool))
 
     @functools.cached_property
     def _fixed_without_leaves(self) -> np.ndarray:
@@ -294,30 +300,52 @@ class BVH:
         but its End Sites' (what :meth:`positions` without End Sites needs). ``local_out``
         (T, J, 3, 3), if given, receives each block's local rotations (those of
         :meth:`local_rotations`, bit for bit)."""
-        sk = self.skeleton
-        J, T = sk.n_joints, self.n_frames
+        mT, translations = self._block_inputs(translations)
+        for s0, s1 in frame_blocks(self.n_frames):
+            yield s0, s1, self._block(mT, translations, leaf_rotations, local_out, s0, s1)
+
+    def _block_inputs(self, translations):
+        """The channels laid out (C, T) (each channel's frames contiguous) and the checked
+        ``translations`` that :meth:`_block` reads."""
+        J, T = self.skeleton.n_joints, self.n_frames
         if translations is not None:
             translations = np.asarray(translations, dtype=np.float64)
             if translations.shape != (T, J, 3):
                 raise ValueError(f"translations must be ({T}, {J}, 3), got {translations.shape}")
-        mT = np.ascontiguousarray(self.motion.T)  # (C, T): each channel's frames contiguous
-        no_rot = np.flatnonzero(np.array([not o for o in sk.rotation_orders]))
-        for s0, s1 in frame_blocks(T):
-            local = np.empty((3, 4, J, s1 - s0))
-            if translations is None:
-                local[:, 3] = sk.offsets.T[:, :, None]
-                if sk._pos_col.size:
-                    local[sk._pos_axis, 3, sk._pos_joint] = mT[sk._pos_col, s0:s1]
-            else:
-                local[:, 3] = translations[s0:s1].transpose(2, 1, 0)
-            for order, js, cols in (sk._rot_groups if leaf_rotations else sk._inner_rot_groups):
-                euler_columns(np.deg2rad(mT[cols.T, s0:s1]), order, js, local)
-            fixed = no_rot if leaf_rotations else sk._fixed_without_leaves
-            if fixed.size:
-                local[:, :3, fixed] = np.eye(3)[:, :, None, None]
-            if local_out is not None:
-                local_out[s0:s1] = local[:, :3].transpose(3, 2, 0, 1)
-            yield s0, s1, fk_columns(sk.parents, local)
+        sk = self.skeleton
+        sk._no_rotation, sk._inner_rot_groups, sk._fixed_without_leaves  # cached here, before any thread
+        return np.ascontiguousarray(self.motion.T), translations
+
+    def _block(self, mT, translations, leaf_rotations, local_out, s0, s1):
+        """The world transforms (3, 4, J, s1 - s0) of frames ``s0:s1`` (:meth:`world_blocks`)."""
+        sk = self.skeleton
+        local = np.empty((3, 4, sk.n_joints, s1 - s0))
+        if translations is None:
+            local[:, 3] = sk.offsets.T[:, :, None]
+            if sk._pos_col.size:
+                local[sk._pos_axis, 3, sk._pos_joint] = mT[sk._pos_col, s0:s1]
+        else:
+            local[:, 3] = translations[s0:s1].transpose(2, 1, 0)
+        for order, js, cols in (sk._rot_groups if leaf_rotations else sk._inner_rot_groups):
+            euler_columns(np.deg2rad(mT[cols.T, s0:s1]), order, js, local)
+        fixed = sk._no_rotation if leaf_rotations else sk._fixed_without_leaves
+        if fixed.size:
+            local[:, :3, fixed] = np.eye(3)[:, :, None, None]
+        if local_out is not None:
+            local_out[s0:s1] = local[:, :3].transpose(3, 2, 0, 1)
+        return fk_columns(sk.parents, local)
+
+    def _each_block(self, use, translations=None, leaf_rotations: bool = True, local_out=None) -> None:
+        """``use(s0, s1, W)`` for the blocks of :meth:`world_blocks`, on threads
+        (:func:`mocapbench.compiled.split` over frames, each thread its own blocks; every frame
+        is computed by the same operations whatever block it falls in)."""
+        mT, translations = self._block_inputs(translations)
+
+        def part(lo, hi):
+            for s0, s1 in frame_blocks(hi - lo):
+                use(lo + s0, lo + s1, self._block(mT, translations, leaf_rotations, local_out, lo + s0, lo + s1))
+
+        split(part, self.n_frames)
 
     def fk(self, end_sites: bool = False, translations: Optional[np.ndarray] = None, with_local: bool = False):
         """World positions (T, J[+E], 3) and world rotations (T, J, 3, 3); with
@@ -327,11 +355,14 @@ class BVH:
         pos = np.empty((self.n_frames, J + E, 3))
         rot = np.empty((self.n_frames, J, 3, 3))
         local = np.empty((self.n_frames, J, 3, 3)) if with_local else None
-        for s0, s1, W in self.world_blocks(translations, local_out=local):
+
+        def use(s0, s1, W):
             pos[s0:s1, :J] = W[:, 3].transpose(2, 1, 0)
             rot[s0:s1] = W[:, :3].transpose(3, 2, 0, 1)
             if E:
                 pos[s0:s1, J:] = self._end_sites_of_block(W)
+
+        self._each_block(use, translations, local_out=local)
         return (pos, rot, local) if with_local else (pos, rot)
 
     def positions(self, end_sites: bool = False, translations: Optional[np.ndarray] = None) -> np.ndarray:
@@ -340,10 +371,13 @@ class BVH:
         ``translations`` (T, J, 3), if given, replaces :meth:`local_translations`."""
         J, E = self.skeleton.n_joints, len(self.skeleton.end_sites) if end_sites else 0
         pos = np.empty((self.n_frames, J + E, 3))
-        for s0, s1, W in self.world_blocks(translations, leaf_rotations=bool(E)):
+
+        def use(s0, s1, W):
             pos[s0:s1, :J] = W[:, 3].transpose(2, 1, 0)
             if E:
                 pos[s0:s1, J:] = self._end_sites_of_block(W)
+
+        self._each_block(use, translations, leaf_rotations=bool(E))
         return pos
 
     def position_names(self, end_sites: bool = False) -> List[str]:

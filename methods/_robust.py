@@ -63,6 +63,7 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
+from mocapbench.compiled import split
 from mocapbench.errors import InputError
 from mocapbench.validation import check_fps, check_positions
 
@@ -238,10 +239,15 @@ class _LineTests:
         self.centre_resid = np.empty((n_frames, n_joints, 3)) if "centre" in directions else None
         cols = np.arange(n_joints)[None, :]
         flat = x.reshape(n_frames * n_joints, 3)
+
         # Block over frames: every entry's lines depend on its own neighbours only, and the
-        # temporaries of a block stay in cache.
-        for lo in range(0, n_frames, LINE_BLOCK):
-            hi = min(n_frames, lo + LINE_BLOCK)
+        # temporaries of a block stay in cache. numpy releases the GIL in each operation, so
+        # a long clip's blocks are shared out to threads (the same values on any number).
+        def blocks(first, last):
+            for lo in range(first, last, LINE_BLOCK):
+                one_block(lo, min(last, lo + LINE_BLOCK))
+
+        def one_block(lo, hi):
             t = np.arange(lo, hi)[:, None]
             xb = x[lo:hi]
             near = {}
@@ -268,6 +274,8 @@ class _LineTests:
                 np.divide(np.sqrt(np.einsum("tjc,tjc->tj", resid, resid)), scale, out=self.dist[d][lo:hi])
                 if d == "centre":
                     np.divide(resid, scale[..., None], out=self.centre_resid[lo:hi])
+
+        split(blocks, n_frames, LINE_BLOCK)
 
     def all_exceed(self, thr) -> np.ndarray:
         """Where every available test exceeds ``thr`` (scalar or (J,)), and one at least exists."""

@@ -283,6 +283,23 @@ def test_fk_with_local_gives_local_rotations_bit_for_bit():
     assert np.array_equal(bits(pos), bits(pos0)) and np.array_equal(bits(rot), bits(rot0))
 
 
+@pytest.mark.parametrize("threads", ["2", "3"])
+def test_positions_and_fk_give_the_same_bits_on_threads(monkeypatch, threads):
+    """Frames split into parts of 100 and more, each part in blocks of its own (600 frames:
+    the parts' blocks start elsewhere than one thread's): the same positions, End Sites,
+    world and local rotations, bit for bit."""
+    from mocapbench import compiled
+
+    b = bvh.loads(cmu_style_bvh(n_frames=600, fps=120, seed=6))
+    monkeypatch.setenv("MOCAPBENCH_THREADS", "1")
+    one = (b.positions(), b.positions(end_sites=True)) + b.fk(end_sites=True, with_local=True)
+    monkeypatch.setattr(compiled, "MIN_PART", 100)
+    monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+    many = (b.positions(), b.positions(end_sites=True)) + b.fk(end_sites=True, with_local=True)
+    for a, c in zip(one, many):
+        assert np.array_equal(bits(a), bits(c))
+
+
 def test_positions_skip_leaf_rotations_and_give_fk_s_positions_bit_for_bit():
     b = bvh.loads(cmu_style_bvh(n_frames=300, fps=120, seed=8))
     sk = b.skeleton

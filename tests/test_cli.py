@@ -140,3 +140,26 @@ def test_unknown_method_is_one_line(capsys):
     assert main(["evaluate", "--method", "nope", *SMALL]) == 2
     err = capsys.readouterr().err
     assert err.startswith("mocapbench evaluate: error: unknown method 'nope'") and "Traceback" not in err
+
+
+def test_the_command_keeps_freed_memory_on_glibc_and_changes_nothing_elsewhere(monkeypatch):
+    """glibc's mallopt takes both thresholds (it returns 1 for each); where the C library has
+    no mallopt, or the platform is not Linux, nothing is called and False comes back."""
+    import ctypes
+    import platform
+
+    import mocapbench.cli as cli
+
+    if sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc":
+        assert cli._keep_freed_memory() is True
+    calls = []
+
+    class NoMallopt:
+        def __init__(self, name):
+            calls.append(name)
+
+    monkeypatch.setattr(ctypes, "CDLL", NoMallopt)
+    assert cli._keep_freed_memory() is False  # the object has no mallopt
+    monkeypatch.setattr(sys, "platform", "darwin")
+    calls.clear()
+    assert cli._keep_freed_memory() is False and calls == []

@@ -262,3 +262,28 @@ def test_short_clips():
         for causal in (False, True):
             refined = detect_outliers(x, np.ones((n, skel.n_joints), dtype=bool), skel, FPS, causal=causal)
             assert refined.shape == (n, skel.n_joints) and refined.all()
+
+
+@pytest.mark.parametrize("threads", ["2", "3"])
+def test_the_line_tests_give_the_same_values_on_threads(monkeypatch, threads):
+    """Blocks of 50 frames shared out to threads in parts of 50 and more: every distance and
+    residual of the temporal tests, and the detector's flags, are one thread's bit for bit."""
+    from mocapbench import compiled
+    from mocapbench.methods import _robust
+
+    clip = toy_clip(4, n_frames=500)
+    noisy, mask = plant_bursts(clip.positions, np.random.default_rng(3))
+    noisy = np.where(mask[..., None], noisy, 0.0)
+    monkeypatch.setattr(_robust, "LINE_BLOCK", 50)
+    monkeypatch.setattr(compiled, "MIN_PART", 50)
+
+    def run():
+        tests = _robust._LineTests(noisy, mask, ("forward", "backward", "centre"), 8.0)
+        return [tests.dist[d] for d in ("forward", "backward", "centre")] + [tests.centre_resid,
+                                                                            detect_outliers(noisy, mask, clip.skeleton, clip.fps)]
+
+    monkeypatch.setenv("MOCAPBENCH_THREADS", "1")
+    one = run()
+    monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+    for a, b in zip(one, run()):
+        assert np.array_equal(a, b)

@@ -4,6 +4,7 @@ through ``register(subparsers)``; a subcommand sets ``func`` to the function it 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import importlib
 import pkgutil
 import sys
@@ -41,7 +42,30 @@ def _one_line_warning(command: str):
     return show
 
 
+#: glibc's ``mallopt`` parameters (malloc.h) and the values :func:`_keep_freed_memory` sets.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_TRIM_BYTES, _MMAP_BYTES = 1 << 30, 1 << 25
+
+
+def _keep_freed_memory() -> bool:
+    """Let glibc's malloc keep freed memory for reuse: by default a block of more than a few
+    megabytes (a long capture's every array) is mapped from the system for each allocation,
+    faulted in page by page and unmapped when freed, and the top of the heap is returned as
+    soon as it is free; a command allocates hundreds of such arrays. Fixed thresholds (32 MB
+    for a block of its own mapping, 1 GB of free heap before any is returned) keep most of
+    them in the heap (``bench/test_bench_profile.py::test_denoise_capture`` times the
+    command). A process's own setting; elsewhere than glibc nothing changes. True where set."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_BYTES)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_BYTES))
+
+
 def main(argv: Optional[List[str]] = None) -> int:
+    _keep_freed_memory()
     given = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(given[0] if given and not given[0].startswith("-") else None)
     args = parser.parse_args(argv)
