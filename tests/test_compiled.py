@@ -106,3 +106,30 @@ def test_a_failing_part_raises_after_every_part_has_run(monkeypatch):
     with pytest.raises(RuntimeError, match="part 0 failed"):
         compiled.split(run, 10, 1)
     assert done == [5]
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_concurrently_gives_each_result_in_order_and_raises_the_first_error(monkeypatch, threads):
+    monkeypatch.setenv("MOCAPBENCH_THREADS", threads)
+    where = []
+
+    def call(value):
+        def run():
+            where.append(threading.current_thread().name)
+            return value
+        return run
+
+    assert compiled.concurrently(call(1), call("two"), call(None)) == [1, "two", None]
+    assert (threading.main_thread().name in where) == (threads == "1")  # in turn, or on threads
+    done = []
+
+    def late():
+        time.sleep(0.05)
+        done.append(True)
+
+    def fail():
+        raise KeyError("first")
+
+    with pytest.raises(KeyError, match="first"):
+        compiled.concurrently(fail, late)
+    assert done == ([] if threads == "1" else [True])  # in turn the first error stops the rest

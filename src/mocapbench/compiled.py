@@ -27,7 +27,7 @@ import os
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from types import ModuleType
-from typing import Callable, List, Optional, Set
+from typing import Any, Callable, List, Optional, Set
 
 #: Elements of work (values parsed, joint-frames solved) from which a caller uses its
 #: compiled kernel: numba's import and the load of cached kernels cost a few tenths of a
@@ -113,3 +113,17 @@ def split(run: Callable[[int, int], None], n: int, min_part: Optional[int] = Non
                 errors.append(exc)
     if errors:
         raise errors[0]
+
+
+def concurrently(*calls: Callable[[], Any]) -> List[Any]:
+    """The results of ``calls``, run at the same time on up to :func:`threads` threads (in
+    turn on one): for independent stages of numpy work, which releases the GIL in each
+    operation. On threads the first error is raised once every call has finished; in turn,
+    at once."""
+    if threads() == 1 or len(calls) < 2:
+        return [call() for call in calls]
+    with ThreadPoolExecutor(max_workers=min(threads(), len(calls))) as pool:
+        futures = [pool.submit(call) for call in calls]
+        for f in futures:
+            f.exception()  # wait for every call
+    return [f.result() for f in futures]

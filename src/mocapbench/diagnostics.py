@@ -34,6 +34,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
+from mocapbench.compiled import concurrently
+
 #: Robust standard deviations above the median that make a speed or acceleration an outlier.
 OUTLIER_SIGMAS = 6.0
 #: Smallest margins above the median for outliers: m/s and m/s^2.
@@ -195,17 +197,22 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
     names = list(names) if names is not None else [f"joint {i}" for i in range(j)]
     if len(names) != j or len(parents) != j:
         raise ValueError(f"{j} joints but {len(names)} names and {len(parents)} parents")
-    speed_before, accel_before = speeds(before, fps), accelerations(before, fps)
-    speed_thr = robust_threshold(speed_before, MIN_SPEED_MARGIN)
-    accel_thr = robust_threshold(accel_before, MIN_ACCEL_MARGIN)
+    def side(x, thresholds: bool):
+        """What one side needs of itself alone (the input's side: the outlier thresholds)."""
+        sp, ac = speeds(x, fps), accelerations(x, fps)
+        thr = (robust_threshold(sp, MIN_SPEED_MARGIN), robust_threshold(ac, MIN_ACCEL_MARGIN)) if thresholds else None
+        return sp, ac, thr, bone_lengths(x, parents), high_band(x, fps, cutoff_hz)
+
+    # the two sides at once, on threads where the process may use several CPUs
+    sides = dict(zip(("before", "after"), concurrently(lambda: side(before, True), lambda: side(after, False))))
+    speed_thr, accel_thr = sides["before"][2]
     counts, flags = {}, {}
-    for label, x in (("before", before), ("after", after)):
-        sp, ac = (speed_before, accel_before) if label == "before" else (speeds(x, fps), accelerations(x, fps))
+    for label, (sp, ac, _, _, _) in sides.items():
         flags[label] = _outlier_flags(sp, ac, t, speed_thr, accel_thr)
         counts[label] = (flags[label][0].sum(axis=0), flags[label][1].sum(axis=0))
-    lengths = {"before": bone_lengths(before, parents), "after": bone_lengths(after, parents)}
+    lengths = {k: v[3] for k, v in sides.items()}
     spread = {k: bone_spread(x, parents, lengths[k]) for k, x in (("before", before), ("after", after))}
-    high = {k: high_band(x, fps, cutoff_hz) for k, x in (("before", before), ("after", after))}
+    high = {k: v[4] for k, v in sides.items()}
     jitter = {k: jitter_rms(x, fps, cutoff_hz, high[k]) for k, x in (("before", before), ("after", after))}
     change = _norm(after - before)  # (T, J) metres
     # The change below the cut-off: split_bands is linear, so the low band of after - before
