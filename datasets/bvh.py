@@ -43,7 +43,7 @@ from .bvh_numbers import KERNELS, parse_block
 from .kinematics import euler_columns, euler_to_matrix, fk_columns, frame_blocks
 
 __all__ = [
-    "BVH", "BVHSkeleton", "BVHError", "load", "loads", "load_skeleton", "dumps", "save",
+    "BVH", "BVHSkeleton", "BVHError", "load", "loads", "load_skeleton", "dumps", "dump_bytes", "save",
     "write_atomic", "POSITION_CHANNELS", "ROTATION_CHANNELS", "BVHWarning", "MAX_VALUE", "HUGE_VALUE",
 ]
 
@@ -482,13 +482,17 @@ def load(path) -> BVH:
     # The MOTION block's values go to the parser as the file's bytes: only the header is
     # decoded to text (a block of numbers is ASCII; decoding it only to encode it again is
     # a measurable part of the load, bench/test_bench_bvh.py).
-    data = _read_bytes(path)
+    return _from_bytes(_read_bytes(path), str(path))
+
+
+def _from_bytes(data: bytes, path: str) -> BVH:
+    """A file's bytes parsed: the header decoded, the MOTION block's numbers read as bytes."""
     head_end = _motion_head_end(data)
     if head_end is not None:
-        bvh = _loads(_decode(data[:head_end]), str(path), rest=data[head_end:])
+        bvh = _loads(_decode(data[:head_end]), path, rest=data[head_end:])
         if bvh is not None:
             return bvh
-    return loads(_decode(data), path=str(path))
+    return _loads(_decode(data), path)
 
 
 def load_skeleton(path) -> BVHSkeleton:
@@ -513,8 +517,11 @@ def load_skeleton(path) -> BVHSkeleton:
     return _hierarchy(text[: m.start()], str(path))
 
 
-def loads(text: str, path: str = "<string>") -> BVH:
-    """Parse BVH ``text``; ``path`` is only used in error messages and kept on the result."""
+def loads(text: Union[str, bytes], path: str = "<string>") -> BVH:
+    """Parse BVH ``text``: a string, or a file's bytes (as :func:`dump_bytes` gives them; only
+    the header is decoded). ``path`` is only used in error messages and kept on the result."""
+    if isinstance(text, (bytes, bytearray)):
+        return _from_bytes(bytes(text), path)
     return _loads(text, path)
 
 
@@ -913,7 +920,8 @@ def dumps(bvh: BVH, digits: int = 10) -> str:
     return _dump_head(bvh, digits) + _motion_text(bvh.motion, digits).decode("ascii")
 
 
-def _dump_bytes(bvh: BVH, digits: int) -> bytes:
+def dump_bytes(bvh: BVH, digits: int = 10) -> bytes:
+    """:func:`dumps`' text as the file's bytes (UTF-8), without a string of the whole file."""
     return _dump_head(bvh, digits).encode("utf-8") + _motion_text(bvh.motion, digits)
 
 
@@ -991,4 +999,4 @@ def write_atomic(path, data: Union[str, bytes], overwrite: bool = False) -> Path
 
 def save(bvh: BVH, path, overwrite: bool = False, digits: int = 10) -> Path:
     """Write ``bvh`` to ``path`` (atomically; see :func:`write_atomic`)."""
-    return write_atomic(path, _dump_bytes(bvh, digits), overwrite=overwrite)
+    return write_atomic(path, dump_bytes(bvh, digits), overwrite=overwrite)

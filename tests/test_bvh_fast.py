@@ -481,3 +481,21 @@ def test_dumps_and_save_give_the_same_bytes_with_and_without_the_kernels(monkeyp
     monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
     slow, again = bvh.dumps(b), bvh.save(b, tmp_path / "slow.bvh")
     assert fast == slow and path.read_bytes() == again.read_bytes() == slow.encode()
+
+
+def test_bytes_in_and_out_are_the_text_s():
+    """dump_bytes is dumps' text encoded; loads of those bytes is loads of the text (the same
+    skeleton, motion and frame time), a non-ASCII joint name included; an error in bytes
+    still names its line."""
+    text = cmu_style_bvh(n_frames=30, fps=120, seed=9).replace("LeftUpLeg", "LinkesBeinß")
+    b = bvh.loads(text)
+    data = bvh.dump_bytes(b)
+    assert data == bvh.dumps(b).encode("utf-8")
+    got, want = bvh.loads(data, path="x.bvh"), bvh.loads(bvh.dumps(b))
+    assert got.skeleton.names == want.skeleton.names and "LinkesBeinß" in got.skeleton.names
+    assert np.array_equal(got.motion, want.motion) and got.frame_time == want.frame_time and got.path == "x.bvh"
+    lines = data.split(b"\n")
+    lines[-5] = lines[-5] + b" x"
+    with pytest.raises(bvh.BVHError) as err:
+        bvh.loads(b"\n".join(lines), path="x.bvh")
+    assert err.value.line == len(lines) - 4

@@ -70,7 +70,8 @@ __all__ = [
 # --------------------------------------------------------------------------------------
 @dataclass(eq=False)
 class Denoised:
-    """The result of :func:`denoise_capture`: the ``bvh`` to write (and its ``text``), the
+    """The result of :func:`denoise_capture`: the ``bvh`` to write (and the file's bytes
+    ``data``; ``text`` decodes them), the
     method's denoised world positions ``positions`` (T, J_body, 3, file units), the
     representation ``rep`` it returned, the ``masks`` of :func:`~mocapbench.missing.missing_masks` and the
     reconstruction ``error`` (mm) of the written text against ``positions``; ``seconds``: the
@@ -79,7 +80,7 @@ class Denoised:
 
     capture: Capture
     bvh: bvhfile.BVH
-    text: str
+    data: bytes
     positions: np.ndarray
     rep: np.ndarray
     masks: Dict[str, Any]
@@ -87,6 +88,11 @@ class Denoised:
     notes: List[str]
     seconds: Dict[str, float]
     written: np.ndarray
+
+    @property
+    def text(self) -> str:
+        """The file to write, as text."""
+        return self.data.decode("utf-8")
 
 
 def denoise_capture(capture: Capture, method, *, missing_zero: bool = False, detect: bool = True,
@@ -109,12 +115,12 @@ def denoise_capture(capture: Capture, method, *, missing_zero: bool = False, det
     positions = to_world(out, 0, origin) / capture.scale
     b, info = positions_to_bvh(capture.bvh, positions, sk, capture.offsets, capture.scale)
     clock.lap("rotations")
-    text = bvhfile.dumps(b, digits=digits)
-    written = bvhfile.loads(text, path="<output>").positions()[:, capture.body]
+    data = bvhfile.dump_bytes(b, digits=digits)  # bytes throughout: a long take is not decoded and encoded again
+    written = bvhfile.loads(data, path="<output>").positions()[:, capture.body]
     error = reconstruction_error(written, positions, capture.scale)
     clock.lap("text")
     notes = list(capture.notes) + list(masks["notes"]) + list(info["notes"])
-    return Denoised(capture, b, text, positions, out, masks, error, notes, clock.seconds, written)
+    return Denoised(capture, b, data, positions, out, masks, error, notes, clock.seconds, written)
 
 
 class _Stages:
@@ -225,7 +231,7 @@ def denoise_file(source, output, method, method_name: str, *, params: Optional[D
         files[sidecar_path(output)] = json.dumps(sidecar_document(result)) + "\n"
     if positions:
         files[Path(positions)] = positions_payload(result, Path(positions))
-    files[output] = result.text  # last: the BVH appears once everything else is in place
+    files[output] = result.data  # last: the BVH appears once everything else is in place
     write_start = time.perf_counter()
     write_outputs(files, force=force, protect=inputs)
     # where the time went: a long capture's user sees what to change (the method, mostly)
