@@ -148,7 +148,7 @@ def jitter_rms(x: np.ndarray, fps: float, cutoff_hz: float = CUTOFF_HZ, high: Op
     if len(x) < 4:
         return np.zeros(x.shape[1])
     high = high_band(x, fps, cutoff_hz) if high is None else high
-    return np.sqrt((high ** 2).sum(axis=-1).mean(axis=0))
+    return np.sqrt(np.einsum("tjc,tjc->j", high, high) / len(high))
 
 
 def clean_looking(x: np.ndarray, parents: Sequence[int], fps: float, missing: Optional[np.ndarray] = None,
@@ -201,19 +201,20 @@ def diagnose(before: np.ndarray, after: np.ndarray, parents: Sequence[int], fps:
         """What one side needs of itself alone (the input's side: the outlier thresholds)."""
         sp, ac = speeds(x, fps), accelerations(x, fps)
         thr = (robust_threshold(sp, MIN_SPEED_MARGIN), robust_threshold(ac, MIN_ACCEL_MARGIN)) if thresholds else None
-        return sp, ac, thr, bone_lengths(x, parents), high_band(x, fps, cutoff_hz)
+        high = high_band(x, fps, cutoff_hz)
+        return sp, ac, thr, bone_lengths(x, parents), high, jitter_rms(x, fps, cutoff_hz, high)
 
     # the two sides at once, on threads where the process may use several CPUs
     sides = dict(zip(("before", "after"), concurrently(lambda: side(before, True), lambda: side(after, False))))
     speed_thr, accel_thr = sides["before"][2]
     counts, flags = {}, {}
-    for label, (sp, ac, _, _, _) in sides.items():
+    for label, (sp, ac, *_) in sides.items():
         flags[label] = _outlier_flags(sp, ac, t, speed_thr, accel_thr)
         counts[label] = (flags[label][0].sum(axis=0), flags[label][1].sum(axis=0))
     lengths = {k: v[3] for k, v in sides.items()}
     spread = {k: bone_spread(x, parents, lengths[k]) for k, x in (("before", before), ("after", after))}
     high = {k: v[4] for k, v in sides.items()}
-    jitter = {k: jitter_rms(x, fps, cutoff_hz, high[k]) for k, x in (("before", before), ("after", after))}
+    jitter = {k: v[5] for k, v in sides.items()}
     change = _norm(after - before)  # (T, J) metres
     # The change below the cut-off: split_bands is linear, so the low band of after - before
     # is the difference of the two low bands.

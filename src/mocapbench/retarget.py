@@ -31,7 +31,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from mocapbench.compiled import MIN_WORK, load
+from mocapbench.compiled import MIN_WORK, joint_part, load, split
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.bvh_dataset import body_joints, reference_joint
 from mocapbench.datasets.capture import position_columns, rotation_columns, trajectory_carrier
@@ -140,6 +140,7 @@ def positions_to_bvh(b: bvhfile.BVH, world_body: np.ndarray, skeleton: Skeleton,
 
     motion = b.motion.copy()
     # Rotations: Euler angles in each joint's channel order, within 180 degrees of the input's.
+    turned = []
     for k, j in enumerate(body.tolist()):
         cols = rotation_columns(sk, j)
         if not cols:
@@ -148,9 +149,15 @@ def positions_to_bvh(b: bvhfile.BVH, world_body: np.ndarray, skeleton: Skeleton,
         if len(order) != 3:
             notes.append(f"joint {sk.names[j]!r} has {len(order)} rotation channel(s); kept as in the input")
             continue
-        angles = matrix_to_euler(local[:, k], order)
-        before = b.motion[:, cols]
-        motion[:, cols] = before + (np.mod(angles - before + 180.0, 360.0) - 180.0)
+        turned.append((k, cols, order))
+
+    def angles_of(lo, hi):  # joints are independent (numpy releases the GIL): on threads
+        for k, cols, order in turned[lo:hi]:
+            angles = matrix_to_euler(local[:, k], order)
+            before = b.motion[:, cols]
+            motion[:, cols] = before + (np.mod(angles - before + 180.0, 360.0) - 180.0)
+
+    split(angles_of, len(turned), joint_part(t))
     # Translations: the trajectory on the carrier, OFFSETs on the other body joints.
     root_world = world_body[:, 0]
     carrier = trajectory_carrier(sk, ref)
