@@ -63,7 +63,7 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-from mocapbench.compiled import split
+from mocapbench.compiled import joint_part, split
 from mocapbench.errors import InputError
 from mocapbench.validation import check_fps, check_positions
 
@@ -197,13 +197,23 @@ def _neighbours(base: np.ndarray):
     ``base`` is True (-1 and T where there are none)."""
     n_frames, n_joints = base.shape
     t = np.arange(n_frames)[:, None]
-    last = np.maximum.accumulate(np.where(base, t, -1), axis=0)
-    first = np.minimum.accumulate(np.where(base, t, n_frames)[::-1], axis=0)[::-1]
-    prev1 = np.vstack([np.full((1, n_joints), -1), last[:-1]])
-    next1 = np.vstack([first[1:], np.full((1, n_joints), n_frames)])
-    prev2 = np.where(prev1 > 0, np.take_along_axis(prev1, np.maximum(prev1, 0), axis=0), -1)
-    next2 = np.where(next1 < n_frames - 1, np.take_along_axis(next1, np.minimum(next1, n_frames - 1), axis=0), n_frames)
-    return prev1, prev2, next1, next2
+    out = [np.empty((n_frames, n_joints), dtype=t.dtype) for _ in range(4)]
+
+    def joints(lo, hi):  # joints are independent (on threads: numpy releases the GIL)
+        b = base[:, lo:hi]
+        n = hi - lo
+        last = np.maximum.accumulate(np.where(b, t, -1), axis=0)
+        first = np.minimum.accumulate(np.where(b, t, n_frames)[::-1], axis=0)[::-1]
+        prev1 = np.vstack([np.full((1, n), -1), last[:-1]])
+        next1 = np.vstack([first[1:], np.full((1, n), n_frames)])
+        out[0][:, lo:hi] = prev1
+        out[1][:, lo:hi] = np.where(prev1 > 0, np.take_along_axis(prev1, np.maximum(prev1, 0), axis=0), -1)
+        out[2][:, lo:hi] = next1
+        out[3][:, lo:hi] = np.where(next1 < n_frames - 1,
+                                    np.take_along_axis(next1, np.minimum(next1, n_frames - 1), axis=0), n_frames)
+
+    split(joints, n_joints, joint_part(n_frames))
+    return tuple(out)
 
 
 def _x_minus_line(x: np.ndarray, xi: np.ndarray, xk: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -290,10 +300,14 @@ class _LineTests:
 def _joint_scale(resid: np.ndarray, use: np.ndarray) -> np.ndarray:
     """(J,) robust per-coordinate scale (1.4826 MAD about zero) of residuals (T, J, 3)."""
     out = np.zeros(resid.shape[1])
-    for j in range(resid.shape[1]):  # per joint: the entries in use differ
-        r = np.abs(resid[use[:, j], j]).ravel()
-        if r.size:
-            out[j] = MAD_TO_SIGMA * np.median(r)
+
+    def joints(lo, hi):  # per joint: the entries in use differ (on threads: numpy releases the GIL)
+        for j in range(lo, hi):
+            r = np.abs(resid[use[:, j], j]).ravel()
+            if r.size:
+                out[j] = MAD_TO_SIGMA * np.median(r)
+
+    split(joints, resid.shape[1], joint_part(resid.shape[0]))
     return out
 
 

@@ -266,8 +266,9 @@ def test_short_clips():
 
 @pytest.mark.parametrize("threads", ["2", "3"])
 def test_the_line_tests_give_the_same_values_on_threads(monkeypatch, threads):
-    """Blocks of 50 frames shared out to threads in parts of 50 and more: every distance and
-    residual of the temporal tests, and the detector's flags, are one thread's bit for bit."""
+    """Blocks of 50 frames shared out to threads in parts of 50 and more, the per-joint steps
+    (neighbours, robust scales) in parts of one joint and more: every distance and residual
+    of the temporal tests, and the detector's flags, are one thread's bit for bit."""
     from mocapbench import compiled
     from mocapbench.methods import _robust
 
@@ -276,6 +277,7 @@ def test_the_line_tests_give_the_same_values_on_threads(monkeypatch, threads):
     noisy = np.where(mask[..., None], noisy, 0.0)
     monkeypatch.setattr(_robust, "LINE_BLOCK", 50)
     monkeypatch.setattr(compiled, "MIN_PART", 50)
+    monkeypatch.setattr(_robust, "joint_part", lambda n_frames: 1)  # the per-joint steps too
 
     def run():
         tests = _robust._LineTests(noisy, mask, ("forward", "backward", "centre"), 8.0)
