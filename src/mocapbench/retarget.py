@@ -110,7 +110,8 @@ def positions_to_bvh(b: bvhfile.BVH, world_body: np.ndarray, skeleton: Skeleton,
     t = b.n_frames
     if world_body.shape != (t, len(body), 3):
         raise ValueError(f"positions must be ({t}, {len(body)}, 3), got {world_body.shape}")
-    mask = np.ones((t, len(body)), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    fit_all = mask is None
+    mask = np.ones((t, len(body)), dtype=bool) if fit_all else np.asarray(mask, dtype=bool)
     notes: List[str] = []
 
     world_in, glob_in, local_in = b.fk(with_local=True)
@@ -127,8 +128,11 @@ def positions_to_bvh(b: bvhfile.BVH, world_body: np.ndarray, skeleton: Skeleton,
     init[:, 0] = glob_in[:, ref]
     options = {**WRITER_IK, **(ik_options or {}), "fps": b.fps}
     # Where an entry is not to be fitted the swing aims at the input's own pose instead.
-    own = (world_in[:, body] - world_in[:, body[:1]]) * scale
-    start = swing_towards(init, np.where(mask[..., None], rel, own), skeleton)
+    if fit_all:
+        start = swing_towards(init, rel, skeleton)
+    else:
+        own = (world_in[:, body] - world_in[:, body[:1]]) * scale
+        start = swing_towards(init, np.where(mask[..., None], rel, own), skeleton)
     rot, pos_rel = solve_ik(rel, mask, skeleton, init_rotations=start, **options)
     has_child = np.zeros(len(body), dtype=bool)
     has_child[skeleton.parents[skeleton.parents >= 0]] = True
