@@ -20,7 +20,12 @@ alone. The goal of the speed work is >= 20,000 frames/s for every method on the 
 ``test_denoise_capture`` times the whole ``mocapbench denoise`` command (a fresh process:
 imports, reading, the method, the rotations solved by IK, writing) on a 10-minute 120 fps
 CMU-style capture under the paper noise, zeroed joints at the origin (``--missing-zero``);
-its goal is <= 10 s wall with ``kalman+ik``.
+its goal is <= 10 s wall with ``kalman+ik`` on the machine's cores (the command splits its
+long compiled loops over them, :func:`mocapbench.compiled.split`), so it is run without
+``taskset``::
+
+    OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python -m pytest bench/test_bench_profile.py \
+        --benchmark-only -q -s -k denoise
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ import time
 import numpy as np
 import pytest
 
+from mocapbench import compiled
 from mocapbench.datasets.registry import load_dataset
 from mocapbench.methods import METHODS, create_method, list_methods
 from mocapbench.methods._robust import detect_outliers
@@ -159,12 +165,16 @@ def test_denoise_capture(benchmark, method, capture, tmp_path):
     written = bvhfile.load(out)
     assert written.n_frames == CAPTURE_FRAMES and zeroed > 0
     peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # kB on Linux
+    threads = compiled.threads()  # the command's own: it inherits this process's CPUs and environment
     benchmark.extra_info.update(frames=CAPTURE_FRAMES, wall_s=round(wall, 2), cpu_s=round(cpu_s, 2),
-                                frames_per_s=round(CAPTURE_FRAMES / wall), peak_gb=round(peak_gb, 2))
+                                frames_per_s=round(CAPTURE_FRAMES / wall), peak_gb=round(peak_gb, 2),
+                                threads=threads)
     flag = "" if wall <= CAPTURE_GOAL_S else "  > goal"
     stages = summary["seconds"]
     benchmark.extra_info.update(stages_s={k: round(v, 2) for k, v in stages.items()})
     print(f"\nmocapbench denoise -m {method}, {CAPTURE_FRAMES} frames at {FPS:g} fps: {wall:.1f} s wall, "
-          f"{cpu_s:.1f} s CPU (goal {CAPTURE_GOAL_S:g} s wall){flag}, peak memory {peak_gb:.1f} GiB\n  stages: "
+          f"{cpu_s:.1f} s CPU on {threads} thread(s) (goal {CAPTURE_GOAL_S:g} s wall){flag}, "
+          f"peak memory {peak_gb:.1f} GiB\n  stages: "
           + ", ".join(f"{k} {v:.1f} s" for k, v in stages.items())
-          + f"; the rest (start-up, imports, method setup, diagnostics) {wall - sum(stages.values()):.1f} s")
+          + f"; the rest (start-up, imports, method setup, diagnostics; the read runs beside the setup) "
+            f"{wall - sum(stages.values()):.1f} s")
