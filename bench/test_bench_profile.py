@@ -176,5 +176,4 @@ def test_denoise_capture(benchmark, method, capture, tmp_path):
           f"{cpu_s:.1f} s CPU on {threads} thread(s) (goal {CAPTURE_GOAL_S:g} s wall){flag}, "
           f"peak memory {peak_gb:.1f} GiB\n  stages: "
           + ", ".join(f"{k} {v:.1f} s" for k, v in stages.items())
-          + f"; the rest (start-up, imports, method setup, diagnostics; the read runs beside the setup) "
-            f"{wall - sum(stages.values()):.1f} s")
+          + f"; the rest (start-up, imports, method setup, diagnostics) {wall - sum(stages.values()):.1f} s")

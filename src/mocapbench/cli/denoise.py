@@ -30,7 +30,6 @@ import argparse
 import functools
 import os
 import sys
-import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +38,6 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 from mocapbench import denoise as dn
 from mocapbench import diagnostics_report as report
 from mocapbench import io as outio
-from mocapbench.compiled import concurrently
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.diagnostics import CLEAN_TOL_MM, CUTOFF_HZ, ROOT_TOL_MM, diagnose
 from mocapbench.errors import MocapbenchError
@@ -264,22 +262,9 @@ def run(args) -> int:
         params.pop("checkpoint")  # prepare_method passes it on
     elif not args.method:
         raise MocapbenchError("denoise needs --method NAME, or --checkpoint CKPT (which names its own)")
-    def prepare():
-        return dn.prepare_method(args.method, params, dataset=args.dataset, checkpoint=args.checkpoint,
-                                 noise=args.noise, seed=args.seed, dataset_options=ds_options,
-                                 skeleton=first.skeleton if first is not None else None)
-
-    read_s = None
-    if first is None and not multi:
-        # One input: it is read while the method is prepared (imports, mostly; a fit from a
-        # data set reads the capture first, above); the method's error comes first.
-        def read():
-            start = time.perf_counter()
-            return dn.load_capture(inputs[0][0], units=args.units), time.perf_counter() - start
-
-        (method, fit), (first, read_s) = concurrently(prepare, read)
-    else:
-        method, fit = prepare()
+    method, fit = dn.prepare_method(args.method, params, dataset=args.dataset, checkpoint=args.checkpoint,
+                                    noise=args.noise, seed=args.seed, dataset_options=ds_options,
+                                    skeleton=first.skeleton if first is not None else None)
     shown = dict(params)
     if args.checkpoint:
         shown["checkpoint"] = args.checkpoint
@@ -297,9 +282,6 @@ def run(args) -> int:
     else:
         for job in jobs:
             s = _denoise_one(job, shared, capture=first if not multi else None)
-            if read_s is not None and "seconds" in s:  # read beside the preparation, above
-                s["seconds"]["read"] = read_s
-                s["wall_time_s"] += read_s
             _show(job, s, args)
             summaries.append(s)
     failed = sum("error" in s for s in summaries)
