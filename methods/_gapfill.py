@@ -37,7 +37,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.linalg import solveh_banded
 
-from mocapbench.compiled import MIN_WORK, load
+from mocapbench.compiled import MIN_ROUNDING_WORK, load
 from mocapbench.errors import InputError
 
 from mocapbench.validation import check_positions
@@ -154,8 +154,8 @@ def smooth_weighted(x: np.ndarray, weights: np.ndarray, cutoff: float, fps: floa
     value there is held, rather than the line the penalty would extrapolate; a joint with
     fewer than two weighted frames is held constant at its one value (left as it is with none).
 
-    From :data:`~mocapbench.compiled.MIN_WORK` joint-frames, where the compiled kernels load,
-    every joint's system is solved in one compiled pass (the IK track's banded Cholesky,
+    From :data:`~mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames, where the compiled kernels
+    load, every joint's system is solved in one compiled pass (the IK track's banded Cholesky,
     :func:`mocapbench.methods._ik_kernels.tracks_compiled`: LAPACK's operations, agreeing
     with ``solveh_banded`` to rounding); otherwise one ``solveh_banded`` per joint.
     """
@@ -184,7 +184,7 @@ def smooth_weighted(x: np.ndarray, weights: np.ndarray, cutoff: float, fps: floa
             held.append((j, seen[0]))
         elif seen.size:
             solve.append((j, seen[0], seen[-1]))
-    kernels = load(BANDED_KERNELS) if n * len(solve) >= MIN_WORK else None
+    kernels = load(BANDED_KERNELS) if n * len(solve) >= MIN_ROUNDING_WORK else None
     if kernels is not None and len(solve) == x.shape[1]:
         out = None  # every joint solved: the solution is the output
     else:

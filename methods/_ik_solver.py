@@ -37,7 +37,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from mocapbench.compiled import MIN_WORK, load
+from mocapbench.compiled import MIN_ROUNDING_WORK, load
 
 from ._rotations import kabsch, log_so3, rotation_between
 
@@ -278,11 +278,11 @@ def analytic_init(targets: np.ndarray, weights: np.ndarray, topo: Topology) -> n
     distance point nowhere and are left out (a joint with one real bone among them gets its
     swing, not one of the many fits of a rank-one Kabsch). (T, J, 3, 3).
 
-    A loop over joints, vectorised over frames; from :data:`mocapbench.compiled.MIN_WORK`
-    joint-frames the compiled kernel (:func:`mocapbench.methods._ik_kernels.swing_compiled`,
+    A loop over joints, vectorised over frames; from
+    :data:`mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames the compiled kernel (:func:`mocapbench.methods._ik_kernels.swing_compiled`,
     frame by frame, the same rotations to rounding) instead, without the temporaries."""
     t, n = targets.shape[:2]
-    kernels = load(KERNELS) if t * n >= MIN_WORK else None
+    kernels = load(KERNELS) if t * n >= MIN_ROUNDING_WORK else None
     if kernels is not None:
         kids = [np.zeros(0, np.int64)] * n
         for s, j in enumerate(topo.solvable):
@@ -378,10 +378,10 @@ def solve_step(pos, weights, residual, diag, extra, topo: Topology) -> np.ndarra
     """The damped Gauss-Newton step: ``w`` (3, S, T) solving ``(J^T diag(a) J + diag I) w =
     extra - J^T diag(a) r`` exactly, in O(J) per frame (module docstring).
 
-    Batches of at least :data:`mocapbench.compiled.MIN_WORK` joint-frames take the compiled
-    kernel of :mod:`mocapbench.methods._ik_kernels` (the same recursion frame by frame),
+    Batches of at least :data:`mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames take the
+    compiled kernel of :mod:`mocapbench.methods._ik_kernels` (the same recursion frame by frame),
     others :func:`solve_step_numpy`."""
-    kernels = load(KERNELS) if pos.shape[1] * pos.shape[-1] >= MIN_WORK else None
+    kernels = load(KERNELS) if pos.shape[1] * pos.shape[-1] >= MIN_ROUNDING_WORK else None
     if kernels is not None:
         return kernels.solve_step_compiled(pos, weights, residual, diag, extra, topo)
     return solve_step_numpy(pos, weights, residual, diag, extra, topo)
@@ -509,15 +509,15 @@ def fit_frames(local, targets, weights, topo, *, iterations=5, prior=None, alpha
     of the result (T, J, 3) as :func:`forward_kinematics` gives them as a third item. With
     ``overwrite`` a C-ordered float64 ``local`` is updated in place and returned (no copy).
 
-    Fits of at least :data:`mocapbench.compiled.MIN_WORK` joint-frames run in the compiled
-    kernel of :mod:`mocapbench.methods._ik_kernels` (the same iteration, frame by frame),
+    Fits of at least :data:`mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames run in the
+    compiled kernel of :mod:`mocapbench.methods._ik_kernels` (the same iteration, frame by frame),
     others in numpy batches of :attr:`Topology.chunk` frames.
     """
     owned = overwrite and isinstance(local, np.ndarray) and local.dtype == np.float64 and local.flags.c_contiguous
     out = local if owned else np.array(local, dtype=np.float64, copy=True, order="C")
     t = out.shape[0]
     mu = np.full(t, MIN_DAMPING) if damping is None else np.array(damping, dtype=np.float64, copy=True)
-    kernels = load(KERNELS) if t * topo.n_joints >= MIN_WORK else None
+    kernels = load(KERNELS) if t * topo.n_joints >= MIN_ROUNDING_WORK else None
     if kernels is not None:
         positions = kernels.fit_frames_compiled(out, targets, weights, topo, iterations, prior, alpha, rtol, mu,
                                                 MIN_DAMPING, FIT_ATOL)

@@ -67,7 +67,7 @@ import numpy as np
 from scipy import linalg, signal, stats
 from threadpoolctl import ThreadpoolController
 
-from mocapbench.compiled import MIN_WORK, load
+from mocapbench.compiled import MIN_ROUNDING_WORK, load
 from mocapbench.errors import InputError
 
 #: state dimension of each model (position and its derivatives)
@@ -85,8 +85,8 @@ DIFF_AUTOCOV = {"cv": (2.0 / 3.0, 1.0 / 6.0), "ca": (11.0 / 20.0, 13.0 / 60.0, 1
 PRIOR_STD = (10.0, 10.0, 100.0)
 
 RTOL = 1e-14  # chunk boundaries match when their states agree to this (relative)
-# The recursions as compiled loops (numba), taken from MIN_WORK joint-frames whatever the process
-# loaded before: they agree with the numpy code to rounding, not to the bit, so the choice
+# The recursions as compiled loops (numba), taken from MIN_ROUNDING_WORK joint-frames whatever
+# the process loaded before: they agree with the numpy code to rounding, not to the bit, so the choice
 # depends on the input's size alone and a result does not depend on what ran earlier.
 KERNELS = "mocapbench.methods._kalman_kernels"
 
@@ -521,7 +521,7 @@ def kalman_forward(z, mask, model: str, dt: float, q, r, gate: Optional[float] =
         x = linear_scan(A, K_all[:, :, None, :] * z[..., None], x0)
         return FilterResult(x, P_all, np.arange(T), good)
     if thr is not None and chunk is None:
-        kernels = load(KERNELS) if T * J >= MIN_WORK else None
+        kernels = load(KERNELS) if T * J >= MIN_ROUNDING_WORK else None
         if kernels is not None:  # the sequential recursion itself, compiled
             L = init_from_lags(model, dt)
             ok = smooth_ok(z, mask, model, dt, mod.q, mod.R, thr)
@@ -597,15 +597,15 @@ def _covariance_recursion(mod: _Model, P0: np.ndarray, use: np.ndarray, R_t: Opt
     from its predecessor's end is stepped until it agrees with that first run to
     :data:`COV_RTOL` (entry by entry, relative to the entry's variances), where the first
     run's values stand. A chunk that never agrees is thus simply run again in full: the
-    sequential loop. Where the compiled kernels load (:data:`~mocapbench.compiled.MIN_WORK`
-    joint-frames and more) the sequential loop itself runs, compiled
+    sequential loop. Where the compiled kernels load
+    (:data:`~mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames and more) the sequential loop itself runs, compiled
     (:func:`mocapbench.methods._kalman_kernels.covariance_recursion_compiled`).
     """
     T, J = use.shape
     n = mod.n
     R = np.broadcast_to(mod.R, (T, J)) if R_t is None else R_t
     used = use.astype(np.float64)
-    kernels = load(KERNELS) if T * J >= MIN_WORK else None
+    kernels = load(KERNELS) if T * J >= MIN_ROUNDING_WORK else None
     if kernels is not None:  # the sequential recursion itself, compiled: no chunks to merge
         return kernels.covariance_recursion_compiled(mod.FF, mod.Q, P0, used, R)
     Ps = np.empty((T, J, n * n))
@@ -661,7 +661,7 @@ def linear_scan(A: np.ndarray, b: np.ndarray, x0: np.ndarray, chunk: Optional[in
     if T == 0:
         return np.empty_like(b)
     if chunk is None:
-        kernels = load(KERNELS) if T * b.shape[1] >= MIN_WORK else None
+        kernels = load(KERNELS) if T * b.shape[1] >= MIN_ROUNDING_WORK else None
         if kernels is not None:
             return kernels.linear_recursion_compiled(A, b, x0)
     L = max(16, int(np.ceil(np.sqrt(T)))) if chunk is None else max(1, int(chunk))
@@ -834,7 +834,7 @@ def rts_smooth(res: FilterResult, model: str, dt: float, q, chunk: Optional[int]
     mod = _Model(model, dt, q, 0.0, J)
     P = res.P_table
     if chunk is None:
-        kernels = load(KERNELS) if T * J >= MIN_WORK else None
+        kernels = load(KERNELS) if T * J >= MIN_ROUNDING_WORK else None
         if kernels is not None:
             return kernels.rts_compiled(x, P, res.P_index, mod.FT, mod.FF, mod.Q)
     PFt = (P.reshape(-1, n) @ mod.FT).reshape(P.shape)  # P_t F'

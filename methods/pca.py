@@ -51,7 +51,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from sklearn.decomposition import PCA
 
-from mocapbench.compiled import MIN_WORK, load
+from mocapbench.compiled import MIN_ROUNDING_WORK, load
 from mocapbench.errors import InputError, MocapbenchError
 
 from .base import Method, register_method
@@ -65,8 +65,8 @@ TUKEY_CUTOFF = 3.0
 JITTER = 1e-12
 # Entries (rows x k x k) of the normal matrices :func:`robust_project` builds at once.
 PROJECT_BLOCK = 1 << 18
-# The normal equations' compiled solve (numba), taken from MIN_WORK entries whatever the process
-# loaded before: it agrees with numpy's LU to rounding, not to the bit, so the choice depends on
+# The normal equations' compiled solve (numba), taken from MIN_ROUNDING_WORK entries whatever
+# the process loaded before: it agrees with numpy's LU to rounding, not to the bit, so the choice depends on
 # the input's size alone and a result does not depend on what ran earlier.
 KERNELS = "mocapbench.methods._pca_kernels"
 
@@ -123,7 +123,7 @@ def robust_project(
         prior = prior + ridge / np.maximum(np.asarray(variance, dtype=np.float64), 1e-300)
     recon = np.empty((n, 3 * u_count))
     w = observed.astype(np.float64)
-    kernels = load(KERNELS) if n * k * k >= MIN_WORK else None
+    kernels = load(KERNELS) if n * k * k >= MIN_ROUNDING_WORK else None
     # Rows are independent: blocks whose normal matrices stay in cache (a whole long clip's
     # (N, k, k) would not fit in memory bandwidth, let alone cache).
     rows = max(64, PROJECT_BLOCK // (k * k))

@@ -363,7 +363,7 @@ def test_weighted_smoother_equals_the_dense_solve_and_keeps_lines():
 
 
 def test_the_compiled_weighted_smoother_is_the_scipy_one(monkeypatch):
-    """From MIN_WORK joint-frames one compiled banded Cholesky solves every joint; it agrees
+    """From MIN_ROUNDING_WORK joint-frames one compiled banded Cholesky solves every joint; it agrees
     with solveh_banded per joint to rounding, the blind, single-frame and held-edge joints
     included."""
     kernels_or_skip(BANDED_KERNELS)

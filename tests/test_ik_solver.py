@@ -51,7 +51,7 @@ def path(request, monkeypatch):
         monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
     else:
         kernels_or_skip(solver.KERNELS)
-        monkeypatch.setattr(solver, "MIN_WORK", 0)
+        monkeypatch.setattr(solver, "MIN_ROUNDING_WORK", 0)
     return request.param
 
 
@@ -168,7 +168,7 @@ def test_the_compiled_step_and_fit_are_the_numpy_ones(name, monkeypatch):
     turn = rng.normal(size=(5, n, 3))
     prior[:5] = local[:5] @ exp_so3(2.9 * turn / np.linalg.norm(turn, axis=-1, keepdims=True))  # log near pi
     for kwargs in ({}, {"prior": prior, "alpha": 1e-3}):
-        monkeypatch.setattr(solver, "MIN_WORK", 0)
+        monkeypatch.setattr(solver, "MIN_ROUNDING_WORK", 0)
         got = solver.fit_frames(start, target, w, topo, iterations=6, with_positions=True, **kwargs)
         monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
         ref = solver.fit_frames(start, target, w, topo, iterations=6, with_positions=True, **kwargs)
@@ -414,8 +414,8 @@ def test_the_compiled_swing_starts_are_the_numpy_ones(name, monkeypatch):
     target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, 0.01, (t, n, 3))
     weights = rng.uniform(0.5, 1.0, (t, n))
     start = exp_so3(rng.normal(size=(t, n, 3)) * 0.3)
-    monkeypatch.setattr(solver, "MIN_WORK", 0)
-    monkeypatch.setattr("mocapbench.retarget.MIN_WORK", 0)
+    monkeypatch.setattr(solver, "MIN_ROUNDING_WORK", 0)
+    monkeypatch.setattr("mocapbench.retarget.MIN_ROUNDING_WORK", 0)
     got = solver.analytic_init(target, weights, topo), swing_towards(start, target, skeleton)
     monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
     ref = solver.analytic_init(target, weights, topo), swing_towards(start, target, skeleton)
@@ -448,8 +448,8 @@ def test_the_compiled_fit_and_swing_give_the_same_bits_on_any_number_of_threads(
     target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, 0.02, (t, n, 3))
     weights = rng.uniform(0.0, 1.0, (t, n))
     start = exp_so3(rng.normal(size=(t, n, 3)) * 0.2)
-    monkeypatch.setattr(solver, "MIN_WORK", 0)
-    monkeypatch.setattr("mocapbench.retarget.MIN_WORK", 0)
+    monkeypatch.setattr(solver, "MIN_ROUNDING_WORK", 0)
+    monkeypatch.setattr("mocapbench.retarget.MIN_ROUNDING_WORK", 0)
     monkeypatch.setattr(compiled, "MIN_PART", 7)
     results = []
     for threads in ("1", "2", "3"):

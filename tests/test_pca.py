@@ -209,7 +209,7 @@ def test_a_row_without_cholesky_factor_is_solved_by_lu():
 def test_projection_is_the_same_with_the_kernels_off(monkeypatch):
     kernels_or_skip(KERNELS)
     rng = np.random.default_rng(12)
-    u, k, n = 30, 24, 400  # n k^2 above MIN_WORK: the compiled solve is taken
+    u, k, n = 30, 24, 400  # n k^2 above MIN_ROUNDING_WORK: the compiled solve is taken
     basis = np.linalg.qr(rng.normal(size=(3 * u, k)))[0].reshape(u, 3, k)
     mean = rng.normal(0, 0.3, (u, 3))
     x = mean + np.einsum("uck,nk->nuc", basis, rng.normal(0, 0.3, (n, k))) + rng.normal(0, 0.02, (n, u, 3))

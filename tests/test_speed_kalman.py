@@ -33,7 +33,7 @@ def test_linear_scan_equals_the_sequential_loop(T, chunk, n):
 def test_compiled_recursion_is_the_sequential_loop_and_the_numpy_scan(n, monkeypatch):
     kernels = kernels_or_skip(core.KERNELS)
     rng = np.random.default_rng(n)
-    T, J = 2000, 5  # T J above MIN_WORK: linear_scan takes the kernel
+    T, J = 2000, 5  # T J above MIN_ROUNDING_WORK: linear_scan takes the kernel
     A = rng.uniform(-0.6, 0.6, (T, J, n * n)) / n + np.eye(n).ravel() * 0.5
     b = rng.normal(size=(T, J, 3, n))
     x0 = rng.normal(size=(J, 3, n))
@@ -107,7 +107,7 @@ def test_compiled_gated_filter_is_the_sequential_numpy_loop(model, outlier_noise
     compiled recursion makes the numpy loop's decisions and reaches its states."""
     kernels_or_skip(core.KERNELS)
     rng = np.random.default_rng(7)
-    T, J, fps = 1500, 4, 120.0  # T J above MIN_WORK: the compiled filter is taken
+    T, J, fps = 1500, 4, 120.0  # T J above MIN_ROUNDING_WORK: the compiled filter is taken
     t = np.arange(T)[:, None, None] / fps
     z = 0.2 * np.sin(2 * np.pi * rng.uniform(0.2, 0.8, (1, J, 3)) * t) + rng.normal(0, 0.002, (T, J, 3))
     z[300:320, 1] += rng.normal(0, 0.1, (20, 3))  # a burst
@@ -166,7 +166,7 @@ def test_compiled_smoother_pass_is_the_numpy_one(model, gate, monkeypatch):
 
 @pytest.mark.parametrize("model", ["cv", "ca"])
 def test_compiled_covariances_are_the_numpy_loop(model, monkeypatch):
-    """The compiled recursion (taken from MIN_WORK joint-frames) against the numpy loop frame
+    """The compiled recursion (taken from MIN_ROUNDING_WORK joint-frames) against the numpy loop frame
     after frame: the same operations but the products of the predict, which BLAS sums in its
     own order; and one frame worked by hand."""
     kernels_or_skip(core.KERNELS)

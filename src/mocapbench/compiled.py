@@ -9,9 +9,10 @@ case, and the tests compare the two. numba is imported on the first load only, s
 package costs nothing, and work too small to repay that import keeps to numpy
 (:data:`MIN_WORK`) unless the kernels are loaded already (:func:`loaded`): then even a small
 job takes them, the import being paid. That is for kernels that give numpy's bits; one that
-agrees with numpy to rounding only (the IK start, the PCA solve, the Kalman recursions)
-chooses by the work's size alone, so that a result never depends on what the process ran
-before.
+agrees with numpy to rounding only (the IK fit and start, the PCA solve, the Kalman
+recursions, the banded smoother) chooses by the work's size alone, so that a result never
+depends on what the process ran before, and from a much smaller size
+(:data:`MIN_ROUNDING_WORK`).
 
 Kernels release the GIL, so a long call whose items (frames, joints) are independent is split
 into contiguous parts run on threads (:func:`split`), one per CPU this process may use
@@ -33,6 +34,14 @@ from typing import Any, Callable, List, Optional, Set
 #: compiled kernel: numba's import and the load of cached kernels cost a few tenths of a
 #: second once per process, more than numpy spends on a smaller job.
 MIN_WORK = 4096
+
+#: Elements of work (joint-frames, normal-matrix entries) from which a kernel that agrees with
+#: numpy to rounding only is taken, whatever the process loaded before: a dozen frames of a
+#: body. A benchmark or a tuner denoises thousands of clips of a few seconds (a
+#: Bandai-Namco test clip is 24 to 478 frames of 21 joints, mostly below :data:`MIN_WORK`),
+#: where numpy's per-call overhead makes each solve several times slower than its kernel; the
+#: import is paid once per process, and only jobs smaller than this keep to numpy.
+MIN_ROUNDING_WORK = 256
 
 #: The options of every kernel: machine code cached on disk, the GIL released while it runs.
 JIT = {"cache": True, "nogil": True}

@@ -31,7 +31,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from mocapbench.compiled import MIN_WORK, joint_part, load, split
+from mocapbench.compiled import MIN_ROUNDING_WORK, joint_part, load, split
 from mocapbench.datasets import bvh as bvhfile
 from mocapbench.datasets.bvh_dataset import body_joints, reference_joint
 from mocapbench.datasets.capture import position_columns, rotation_columns, trajectory_carrier
@@ -58,14 +58,14 @@ def swing_towards(local: np.ndarray, targets: np.ndarray, skeleton: Skeleton) ->
     the twist stays ``local``'s), one with several by the Kabsch rotation of its bones onto
     the targets. Zero-length bones point nowhere and leave their joint's rotation alone. The
     start of the IK that writes a file: close to the answer, so a few steps finish it. A loop
-    over joints, vectorised over frames; from :data:`mocapbench.compiled.MIN_WORK`
+    over joints, vectorised over frames; from :data:`mocapbench.compiled.MIN_ROUNDING_WORK`
     joint-frames the compiled kernel (:func:`mocapbench.methods._ik_kernels.swing_compiled`,
     frame by frame, the same rotations to rounding) instead."""
     parents = np.asarray(skeleton.parents)
     offsets = np.asarray(skeleton.offsets, dtype=np.float64)
     t, n = targets.shape[:2]
     bones = np.linalg.norm(offsets, axis=1) > 1e-12
-    kernels = load(IK_KERNELS) if t * n >= MIN_WORK else None
+    kernels = load(IK_KERNELS) if t * n >= MIN_ROUNDING_WORK else None
     if kernels is not None:
         kids = [np.flatnonzero((parents == j) & bones) for j in range(n)]
         return kernels.swing_compiled(local, targets, np.ones((t, n)), parents, offsets, kids, from_fk=True)
