@@ -101,6 +101,40 @@ def test_process_executor_returns_results_in_job_order():
         assert ex.map_progress(abs, [-j for j in jobs], progress=False) == jobs
 
 
+POOLS = '''
+import os
+
+def pools(_):
+    """The thread pools this worker's numpy BLAS runs, and the variables that set them."""
+    import numpy  # noqa: F401 - loads the BLAS threadpoolctl inspects
+    from threadpoolctl import threadpool_info
+
+    blas = sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})
+    return blas, {k: os.environ.get(k) for k in ("MOCAPBENCH_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+'''
+
+
+def test_workers_run_blas_and_kernels_on_one_thread_unless_told(tmp_path, monkeypatch):
+    """One worker per CPU, each on one thread: BLAS pools of a thread per CPU in every worker
+    oversubscribe the cores. A variable the user set is kept."""
+    (tmp_path / "pools_job.py").write_text(POOLS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    for name in ("MOCAPBENCH_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    import pools_job
+
+    with ProcessExecutor(workers=1) as ex:
+        [(blas, env)] = ex.map_progress(pools_job.pools, [0], progress=False)
+    assert blas == [1]
+    assert env == {"MOCAPBENCH_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    monkeypatch.setenv("MOCAPBENCH_THREADS", "3")
+    with ProcessExecutor(workers=1) as ex:
+        [(blas, env)] = ex.map_progress(pools_job.pools, [0], progress=False)
+    assert blas == [2]
+    assert env == {"MOCAPBENCH_THREADS": "3", "OPENBLAS_NUM_THREADS": "2", "OMP_NUM_THREADS": "1"}
+
+
 def test_unknown_executor_is_a_clear_error():
     with pytest.raises(MocapbenchError, match="unknown executor 'threads'; use serial, process or dask"):
         make_executor("threads")

@@ -61,11 +61,21 @@ def _watch_parent(parent: int, interval: float = WATCH_INTERVAL) -> None:
     threading.Thread(target=watch, name="mocapbench-parent-watch", daemon=True).start()
 
 
+#: The variables the numerical libraries' own thread pools (OpenMP, OpenBLAS, MKL) read when
+#: each loads.
+POOL_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def _start_worker(parent: int) -> None:
-    """Worker initializer: the parent watch, and compiled kernels on one thread
-    (:func:`mocapbench.compiled.threads`) unless ``MOCAPBENCH_THREADS`` says otherwise: the
-    workers are one per CPU already."""
+    """Worker initializer: the parent watch, and compiled kernels
+    (:func:`mocapbench.compiled.threads`) and BLAS on one thread each unless
+    ``MOCAPBENCH_THREADS`` (or :data:`POOL_VARIABLES`) say otherwise: the workers are one per
+    CPU already, and two workers whose BLAS each ran a thread per CPU oversubscribed the cores
+    (the README's leaderboard figures). A spawned worker has loaded no library yet, so the
+    variables are read in time."""
     os.environ.setdefault("MOCAPBENCH_THREADS", "1")
+    for name in POOL_VARIABLES:
+        os.environ.setdefault(name, "1")
     _watch_parent(parent)
 
 
