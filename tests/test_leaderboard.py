@@ -37,6 +37,32 @@ def test_bootstrap_known_answers():
     assert lo < mean < hi and 0.03 < (hi - lo) / 2 < 0.12
 
 
+def _bootstrap_by_gather(values, n_boot=tables.N_BOOT, level=tables.LEVEL, seed=0):
+    """The definition: every resample's drawn (seed, clip) pairs gathered and averaged."""
+    rng = np.random.default_rng(seed)
+    s, c = values.shape
+    si, ci = rng.integers(0, s, size=(n_boot, s)), rng.integers(0, c, size=(n_boot, c))
+    means = values[si[:, :, None], ci[:, None, :]].mean(axis=(1, 2))
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return values.mean(), lo, hi
+
+
+@pytest.mark.parametrize("shape", [(3, 35), (1, 7), (5, 200), (2, 1)])
+def test_bootstrap_by_draw_counts_is_the_gathered_mean(shape):
+    values = np.random.default_rng(sum(shape)).lognormal(0.0, 2.0, size=shape)
+    np.testing.assert_allclose(tables.bootstrap_ci(values), _bootstrap_by_gather(values), rtol=1e-13, atol=0)
+    if shape[1] > 1:
+        assert tables.bootstrap_ci(values, seed=3) != tables.bootstrap_ci(values)  # the seed draws anew
+
+
+def test_bootstrap_with_a_nan_reads_only_the_drawn_pairs():
+    values = np.random.default_rng(1).normal(size=(3, 40))
+    values[0, 5] = np.nan  # 0 draws x NaN would be NaN in the products
+    np.testing.assert_equal(tables.bootstrap_ci(values), _bootstrap_by_gather(values))
+    values = np.array([[1.0, np.nan]])  # clip 1 missed by a quarter of the resamples
+    np.testing.assert_equal(tables.bootstrap_ci(values, n_boot=8), _bootstrap_by_gather(values, n_boot=8))
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     return tmp_path_factory.mktemp("lb")

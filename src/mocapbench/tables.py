@@ -8,6 +8,7 @@ the choice of clips and the noise draw count as uncertainty.
 from __future__ import annotations
 
 from collections import OrderedDict
+from functools import lru_cache
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -21,16 +22,42 @@ N_BOOT = 2000
 LEVEL = 0.95
 
 
+def _draws(s: int, c: int, n_boot: int, seed: int):
+    """The resamples' seed and clip indices, (n_boot, s) and (n_boot, c)."""
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, s, size=(n_boot, s)), rng.integers(0, c, size=(n_boot, c))
+
+
+@lru_cache(maxsize=64)
+def _draw_counts(s: int, c: int, n_boot: int, seed: int):
+    """How often each resample of :func:`_draws` draws each seed and each clip: the same for
+    every metric and row of a table, so a leaderboard's thousands of intervals share them."""
+    out = []
+    for idx, n in zip(_draws(s, c, n_boot, seed), (s, c)):
+        flat = (idx + n * np.arange(n_boot)[:, None]).ravel()
+        counts = np.bincount(flat, minlength=n_boot * n).reshape(n_boot, n).astype(np.float64)
+        counts.flags.writeable = False
+        out.append(counts)
+    return tuple(out)
+
+
 def bootstrap_ci(values: np.ndarray, n_boot: int = N_BOOT, level: float = LEVEL, seed: int = 0):
-    """(mean, low, high) of the mean of a (seeds, clips) array."""
+    """(mean, low, high) of the mean of a (seeds, clips) array.
+
+    A resample's mean over its drawn (seed, clip) pairs is ``sum_ij n_i m_j v_ij / (s c)``
+    with ``n_i`` and ``m_j`` how often it drew seed i and clip j: two small products instead of
+    gathering every pair (the same values to rounding). A table with a NaN takes the gather,
+    where a pair not drawn is never read."""
     values = np.asarray(values, dtype=np.float64)
     if values.ndim == 1:
         values = values[None, :]
     s, c = values.shape
-    rng = np.random.default_rng(seed)
-    si = rng.integers(0, s, size=(n_boot, s))
-    ci = rng.integers(0, c, size=(n_boot, c))
-    means = values[si[:, :, None], ci[:, None, :]].mean(axis=(1, 2))
+    if np.isfinite(values).all():
+        seeds, clips = _draw_counts(s, c, n_boot, seed)
+        means = np.einsum("bj,bj->b", seeds @ values, clips) / (s * c)
+    else:
+        si, ci = _draws(s, c, n_boot, seed)
+        means = values[si[:, :, None], ci[:, None, :]].mean(axis=(1, 2))
     alpha = (1 - level) / 2
     lo, hi = np.quantile(means, [alpha, 1 - alpha])
     return float(values.mean()), float(lo), float(hi)
