@@ -32,6 +32,7 @@ import os
 import re
 import sys
 import warnings
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Dict, Iterable, Optional, Tuple
 
@@ -97,12 +98,23 @@ def source_references(name: str, path: str, root: str = "mocapbench") -> set:
     inside functions too (the optional torch and numba modules are imported there), and every
     string constant that is a dotted name under ``root`` (a kernel module loaded by name).
     ``from a import b`` gives ``a.b`` where that is a module, else ``a``; a constant that names no
-    module drops out when :func:`module_file` finds no file for it."""
+    module drops out when :func:`module_file` finds no file for it. A file is parsed once per
+    process while its size and modification time stay the same (a leaderboard's plan asks for
+    the same modules once per method)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return set()
+    return set(_references(name, path, root, st.st_size, st.st_mtime_ns))
+
+
+@lru_cache(maxsize=1024)
+def _references(name: str, path: str, root: str, size: int, mtime_ns: int) -> frozenset:
     try:
         with open(path, "rb") as fh:
             tree = ast.parse(fh.read(), filename=path)
     except (OSError, SyntaxError, ValueError):
-        return set()
+        return frozenset()
     package = name if os.path.basename(path).startswith("__init__.") else name.rpartition(".")[0]
     dotted = re.compile(re.escape(root) + r"(?:\.[A-Za-z_]\w*)+\Z")  # a submodule, not the bare name
     out = set()
@@ -124,7 +136,7 @@ def source_references(name: str, path: str, root: str = "mocapbench") -> set:
                 out.add(base)
         elif isinstance(node, ast.Constant) and isinstance(node.value, str) and dotted.match(node.value):
             out.add(node.value)
-    return {n for n in out if _within(n, root)}
+    return frozenset(n for n in out if _within(n, root))
 
 
 def module_closure(names: Iterable[str], root: str = "mocapbench") -> list:
