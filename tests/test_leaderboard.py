@@ -334,6 +334,9 @@ def test_render_draws_an_earlier_runs_table_and_figures_without_computing(tmp_pa
     assert again.replace("again/", "run/") == board  # the same table, naming the run's own command
     assert sorted(p.name for p in (tmp_path / "again" / "plots").iterdir()) == \
         sorted(p.name for p in (tmp_path / "run" / "plots").iterdir())
+    # drawn here (the serial run) and by worker processes (the render): the same figures
+    for name in ("bars_synthetic_paper.png", "robustness_synthetic.png"):
+        assert (tmp_path / "again" / "plots" / name).read_bytes() == (tmp_path / "run" / "plots" / name).read_bytes()
     assert results.read_bytes() == before and not (tmp_path / "again" / "results.jsonl").exists()
     assert main(render) == 2 and "exists; pass --force" in capsys.readouterr().err  # never overwrites
     assert main(render[:-1] + [str(tmp_path / "nope.jsonl"), "--force"]) == 2

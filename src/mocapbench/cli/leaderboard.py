@@ -11,6 +11,7 @@ from mocapbench import io as outio
 from mocapbench.config import cache_dir
 from mocapbench.datasets.registry import DATASETS
 from mocapbench.errors import MocapbenchError
+from mocapbench.executors import make_executor
 from mocapbench.headline import headline
 from mocapbench.leaderboard import Config
 from mocapbench.leaderboard_plots import make_plots
@@ -90,7 +91,12 @@ def run_leaderboard(args) -> int:
             write_results(results_path, results, overwrite=True)
         plots = {}
         if not args.no_plots:
-            plots = make_plots(results, cfg, str(cache), out / "plots", relative_to=md_path.parent)
+            # Figures are drawn on this machine (they are written to ``out``): by local workers
+            # for the process executor, here otherwise.
+            kind = "process" if args.executor == "process" else "serial"
+            with make_executor(kind, workers=args.workers) as ex:
+                plots = make_plots(results, cfg, str(cache), out / "plots", relative_to=md_path.parent,
+                                   executor=ex, progress=not args.no_progress)
         _write_text(md_path, tables.markdown(results, command=results.header.command, plots=plots), force=True)
     print(headline_summary(results))
     if args.render:
