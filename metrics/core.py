@@ -142,6 +142,14 @@ def mse(y_true, y_pred) -> float:
     return float(np.mean(np.einsum("tjc,tjc->t", d, d)))
 
 
+def lengths(v: np.ndarray) -> np.ndarray:
+    """Euclidean length of every 3-vector on the last axis: ``np.linalg.norm(v, axis=-1)``'s
+    bits (it sums the three squares in this order), without its generic reduction, which
+    costs several times more on a clip's (T, J, 3)."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
 def bone_vectors(x: np.ndarray, parents, root: Optional[int] = None) -> np.ndarray:
     """(T, B, 3) child minus parent for every bone (every joint with a parent, in index order).
 
@@ -153,11 +161,12 @@ def bone_vectors(x: np.ndarray, parents, root: Optional[int] = None) -> np.ndarr
         raise InputError(f"parents has shape {parents.shape}, arrays have {x.shape[1]} joints")
     child = np.flatnonzero(parents >= 0)
     par = parents[child]
-    pos = x
-    if root is not None:
-        pos = np.array(x, copy=True)
-        pos[:, int(root), :] = 0.0
-    return pos[:, child, :] - pos[:, par, :]
+    out = x[:, child, :] - x[:, par, :]
+    if root is not None:  # the root at the origin
+        from_root, to_root = par == int(root), child == int(root)
+        out[:, from_root] = x[:, child[from_root]]  # x - 0: the same values
+        out[:, to_root] = -x[:, par[to_root]]
+    return out
 
 
 @register_metric("ble", better="lower", unit="m^2", needs=("parents", "root"))
@@ -174,8 +183,8 @@ def ble(y_true, y_pred, parents, root: Optional[int] = None) -> float:
     not a position. With ``root=None`` every row is taken as a position.
     """
     a, b = check_pair(y_true, y_pred)
-    la = np.linalg.norm(bone_vectors(a, parents, root), axis=-1)  # (T, B)
-    lb = np.linalg.norm(bone_vectors(b, parents, root), axis=-1)
+    la = lengths(bone_vectors(a, parents, root))  # (T, B)
+    lb = lengths(bone_vectors(b, parents, root))
     return float(np.sum(np.mean((la - lb) ** 2, axis=0)))
 
 

@@ -11,21 +11,28 @@ import math
 
 import numpy as np
 
-from .core import check_pair, register_metric
+from .core import check_pair, lengths, register_metric
 
 MM = 1000.0  # metres -> millimetres
 
 
 def _non_root(x: np.ndarray, root: int) -> np.ndarray:
+    """The joints but the root: a view where the root is the first or the last joint (as
+    BVH's order puts it), a copy otherwise."""
+    root = int(root) % x.shape[1]
+    if root == 0:
+        return x[:, 1:, :]
+    if root == x.shape[1] - 1:
+        return x[:, :-1, :]
     keep = np.ones(x.shape[1], dtype=bool)
-    keep[int(root)] = False
+    keep[root] = False
     return x[:, keep, :]
 
 
 def per_frame_mpjpe(y_true, y_pred, root: int = 0) -> np.ndarray:
     """(T,) mean Euclidean joint error of each frame over the non-root joints, in mm."""
     a, b = check_pair(y_true, y_pred)
-    return MM * np.linalg.norm(_non_root(a, root) - _non_root(b, root), axis=-1).mean(axis=1)
+    return MM * lengths(_non_root(a, root) - _non_root(b, root)).mean(axis=1)
 
 
 @register_metric("mpjpe", better="lower", unit="mm", needs=("root",))
@@ -46,10 +53,11 @@ def procrustes_align(target: np.ndarray, source: np.ndarray) -> np.ndarray:
     ``H = (Y - mean Y)^T (X - mean X)`` and ``D`` flipping the last axis when ``det(U V^T) < 0``
     (Umeyama 1991). A source frame with all points equal gets scale 0 (the target's centroid).
     """
-    mu_x = target.mean(axis=1, keepdims=True)
-    mu_y = source.mean(axis=1, keepdims=True)
+    n = target.shape[1]
+    mu_x = np.einsum("tnc->tc", target)[:, None, :] / n  # the means over points, a strided sum
+    mu_y = np.einsum("tnc->tc", source)[:, None, :] / n
     x0, y0 = target - mu_x, source - mu_y
-    h = np.einsum("tni,tnj->tij", y0, x0)
+    h = np.matmul(y0.transpose(0, 2, 1), x0)  # (T, 3, 3)
     u, sv, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(u @ vt))
     d[d == 0] = 1.0
@@ -72,7 +80,7 @@ def pa_mpjpe(y_true, y_pred, root: int = 0) -> float:
     a, b = check_pair(y_true, y_pred)
     x, y = _non_root(a, root), _non_root(b, root)
     aligned = procrustes_align(x, y)
-    return float(MM * np.linalg.norm(aligned - x, axis=-1).mean())
+    return float(MM * lengths(aligned - x).mean())
 
 
 @register_metric("accel", better="lower", unit="mm/frame^2", needs=("root",))
@@ -87,7 +95,7 @@ def accel(y_true, y_pred, root: int = 0) -> float:
         return math.nan
     d = _non_root(b, root) - _non_root(a, root)
     acc = d[2:] - 2.0 * d[1:-1] + d[:-2]  # second difference is linear: diff of errors
-    return float(MM * np.linalg.norm(acc, axis=-1).mean())
+    return float(MM * lengths(acc).mean())
 
 
 def worst_count(n_frames: int, fraction: float = 0.01) -> int:

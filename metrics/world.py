@@ -14,7 +14,7 @@ import numpy as np
 
 from mocapbench.datasets.representation import root_trajectory, to_world
 
-from .core import check_pair, register_metric
+from .core import check_pair, lengths, register_metric
 from .extra import MM, _non_root
 
 #: the largest lag :func:`lag` looks for, in frames (and at most a quarter of the clip)
@@ -28,12 +28,12 @@ def world_mpjpe(y_true, y_pred, root: int = 0) -> float:
     displacement row integrated from the same origin for both clips (mm). A root that drifts
     moves every joint, so drift counts here in full."""
     a, b = check_pair(y_true, y_pred)
-    return float(MM * np.linalg.norm(to_world(a, root) - to_world(b, root), axis=-1).mean())
+    return float(MM * lengths(to_world(a, root) - to_world(b, root)).mean())
 
 
 def _drift(y_true, y_pred, root: int) -> np.ndarray:
     a, b = check_pair(y_true, y_pred)
-    return MM * np.linalg.norm(root_trajectory(a, root) - root_trajectory(b, root), axis=-1)
+    return MM * lengths(root_trajectory(a, root) - root_trajectory(b, root))
 
 
 @register_metric("drift_final", better="lower", unit="mm", needs=("root",),
@@ -70,7 +70,8 @@ def lag(y_true, y_pred, root: int = 0) -> float:
     limit = min(MAX_LAG, n // 4)
     if limit < 1 or not np.any(vt) or not np.any(vp):
         return 0.0
-    size = 1 << int(np.ceil(np.log2(2 * n)))
+    # Zero padding of ``limit`` frames keeps the searched lags free of the circular wrap.
+    size = 1 << int(np.ceil(np.log2(n + limit)))
     spec = np.conj(np.fft.rfft(vt, size, axis=0)) * np.fft.rfft(vp, size, axis=0)
     corr = np.fft.irfft(spec.sum(axis=1), size)  # corr[k] = sum_t vt[t] vp[t + k] (circular)
     lags = np.arange(-limit, limit + 1)
@@ -93,6 +94,6 @@ def peak_speed(y_true, y_pred, root: int = 0) -> float:
     a, b = check_pair(y_true, y_pred)
     if a.shape[0] < 2:
         return 1.0
-    st = np.linalg.norm(np.diff(_non_root(a, root), axis=0), axis=-1).max(axis=0).mean()
-    sp = np.linalg.norm(np.diff(_non_root(b, root), axis=0), axis=-1).max(axis=0).mean()
+    st = lengths(np.diff(_non_root(a, root), axis=0)).max(axis=0).mean()
+    sp = lengths(np.diff(_non_root(b, root), axis=0)).max(axis=0).mean()
     return float(sp / st) if st > 0 else 1.0

@@ -256,6 +256,29 @@ def test_matches_loop_reference(seed):
     assert ble(a, b, parents) == pytest.approx(ref_ble(a, b, parents, None), rel=1e-10)
 
 
+def test_a_root_inside_the_joint_order_matches_the_loop_reference():
+    """The root need not be a clip's first joint: here joint 3 of a tree rooted there."""
+    parents = [3, 0, 1, -1, 3, 4, 3]
+    a, b = random_pair(7, t=60, j=len(parents))
+    assert mpjpe(a, b, 3) == pytest.approx(ref_mpjpe(a, b, 3), rel=1e-10)
+    assert mpjpe_worst1(a, b, 3) == pytest.approx(ref_worst1(a, b, 3), rel=1e-10)
+    assert pa_mpjpe(a, b, 3) == pytest.approx(ref_pa_mpjpe(a, b, 3), rel=1e-10)
+    assert accel(a, b, 3) == pytest.approx(ref_accel(a, b, 3), rel=1e-10)
+    assert ble(a, b, parents, 3) == pytest.approx(ref_ble(a, b, parents, 3), rel=1e-10)
+    last = [1, 2, 6, 6, 3, 6, -1]  # and the last joint
+    assert ble(a, b, last, 6) == pytest.approx(ref_ble(a, b, last, 6), rel=1e-10)
+    assert mpjpe(a, b, 6) == pytest.approx(ref_mpjpe(a, b, 6), rel=1e-10)
+
+
+def test_lengths_are_numpys_norm_to_the_bit():
+    rng = np.random.default_rng(5)
+    for scale in (1e-150, 1e-6, 1.0, 1e6, 1e150):
+        v = rng.normal(0, scale, (50, 7, 3))
+        v[0, 0] = 0.0
+        assert np.array_equal(core.lengths(v), np.linalg.norm(v, axis=-1))
+    assert core.lengths(np.array([3.0, 4.0, 12.0])) == 13.0
+
+
 # -- invariances -----------------------------------------------------------------------------
 def random_rotations(t, seed):
     return Rotation.random(t, random_state=seed).as_matrix()  # (T, 3, 3)

@@ -65,6 +65,36 @@ def test_a_sliding_root_is_caught():
     assert got["wmpjpe"] == pytest.approx(10.0 * np.arange(247).mean(), rel=1e-9)  # every joint moves with it
 
 
+def ref_lag(a, b, root):
+    """The correlation of every searched delay summed frame by frame, its peak refined by the
+    parabola through it and its neighbours."""
+    keep = [j for j in range(a.shape[1]) if j != root]
+    va = np.diff(a[:, keep], axis=0).reshape(a.shape[0] - 1, -1)
+    vb = np.diff(b[:, keep], axis=0).reshape(b.shape[0] - 1, -1)
+    n = va.shape[0]
+    limit = min(30, n // 4)
+    if limit < 1:
+        return 0.0
+    lags = list(range(-limit, limit + 1))
+    corr = [sum(float(va[t] @ vb[t + k]) for t in range(n) if 0 <= t + k < n) for k in lags]
+    i = int(np.argmax(corr))
+    shift = 0.0
+    if 0 < i < len(corr) - 1:
+        denom = corr[i - 1] - 2 * corr[i] + corr[i + 1]
+        if denom < 0:
+            shift = 0.5 * (corr[i - 1] - corr[i + 1]) / denom
+    return lags[i] + shift
+
+
+@pytest.mark.parametrize("frames", [9, 17, 64, 141, 300])
+def test_lag_matches_the_loop_reference(frames):
+    """Every searched delay within the padding of the FFT's circular correlation."""
+    rng = np.random.default_rng(frames)
+    a = np.cumsum(rng.normal(0, 0.01, (frames, 5, 3)), axis=0)
+    b = np.roll(a, 2, axis=0) + rng.normal(0, 0.002, a.shape)
+    assert lag(a, b, 0) == pytest.approx(ref_lag(a, b, 0), abs=1e-9)
+
+
 def test_lag_finds_a_known_delay():
     root = 0
     t = np.arange(400) / 30.0
