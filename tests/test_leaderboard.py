@@ -359,3 +359,38 @@ def test_the_classical_config_is_the_committed_leaderboard_without_its_learned_r
     same = ("seeds", "datasets", "protocols", "cross_methods", "budget", "reference", "training_noise", "limit")
     assert [getattr(classical, k) for k in same] == [getattr(full, k) for k in same]
     assert not classical.params
+
+
+class _WritesIntoItsInput:
+    """A careless method: it overwrites the noisy array it is given."""
+
+    causal = False
+
+    def denoise(self, noisy, mask, skeleton, fps):
+        noisy[:] = 0.0
+        return noisy
+
+
+def test_cells_of_a_condition_share_its_samples_and_score_as_alone(monkeypatch):
+    from mocapbench.evaluation import get_dataset, run_cell
+    from mocapbench.methods import create_method
+    from mocapbench.noise import corrupt
+
+    monkeypatch.setattr(leaderboard, "_SAMPLES", type(leaderboard._SAMPLES)())
+    options = SMALL["synthetic"]
+    job = {"dataset": "synthetic", "dataset_options": options, "limit": 3, "noise": "gaps@3", "seed": 1}
+    clips = get_dataset("synthetic", options).clips("test", limit=3)
+    kept = leaderboard.condition_samples(job, clips)
+    assert leaderboard.condition_samples(dict(job), clips) is kept  # drawn once
+    for clip, sample in zip(clips, kept):
+        fresh = corrupt(clip, "gaps@3", 1)
+        assert np.array_equal(sample.noisy, fresh.noisy) and np.array_equal(sample.mask, fresh.mask)
+    before = [s.noisy.copy() for s in kept]
+    run_cell(_WritesIntoItsInput(), clips, "gaps@3", 1, samples=kept)
+    assert all(np.array_equal(s.noisy, b) for s, b in zip(kept, before))  # the method had copies
+    model = create_method("linear-fill")
+    assert run_cell(model, clips, "gaps@3", 1, samples=kept).clips == run_cell(model, clips, "gaps@3", 1).clips
+    for seed in (2, 3):  # two other conditions push the first one out
+        leaderboard.condition_samples(dict(job, seed=seed), clips)
+    assert len(leaderboard._SAMPLES) == leaderboard.SAMPLES_KEPT
+    assert leaderboard.condition_samples(job, clips) is not kept

@@ -164,14 +164,22 @@ class CellScore:
         return self.frames / self.seconds if self.seconds > 0 else float("inf")
 
 
-def run_cell(model, test_clips: Sequence, noise: str, seed: int) -> CellScore:
-    """Corrupt every test clip with (noise, seed), denoise, score."""
+def run_cell(model, test_clips: Sequence, noise: str, seed: int, samples: Optional[Sequence] = None) -> CellScore:
+    """Corrupt every test clip with (noise, seed), denoise, score. ``samples``: the clips'
+    :func:`~mocapbench.noise.corrupt` under (noise, seed), one per clip, where the caller
+    keeps them for several models; each model then denoises copies, so one that wrote into
+    its input could not change what the next one is given."""
     per_clip: Dict[str, Dict[str, float]] = {}
     frames, seconds = 0, 0.0
-    for clip in test_clips:
-        sample = corrupt(clip, noise, seed)
+    for i, clip in enumerate(test_clips):
+        if samples is None:
+            sample = corrupt(clip, noise, seed)
+            noisy, mask = sample.noisy, sample.mask
+        else:
+            sample = samples[i]
+            noisy, mask = sample.noisy.copy(), sample.mask.copy()
         start = time.perf_counter()
-        pred = model.denoise(sample.noisy, sample.mask, clip.skeleton, clip.fps)
+        pred = model.denoise(noisy, mask, clip.skeleton, clip.fps)
         seconds += time.perf_counter() - start
         frames += clip.n_frames
         per_clip[clip.name] = score_arrays(sample.clean, pred, clip.skeleton)

@@ -34,8 +34,9 @@ import os
 import platform
 import sys
 import time
+from collections import OrderedDict
 from importlib import metadata
-from typing import Any, Dict, List, Literal, Optional, Tuple
+from typing import Any, Dict, List, Literal, Optional, Sequence, Tuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from tqdm import tqdm
@@ -234,6 +235,27 @@ def fit_job(job: Dict[str, Any]) -> Dict[str, Any]:
     return job
 
 
+#: The test clips' noisy samples of the last conditions this process scored, by (data set,
+#: options, limit, noise, seed): :func:`run` hands out the cells condition by condition, so
+#: the rows of one condition share its noise instead of each drawing it again.
+_SAMPLES: "OrderedDict[tuple, list]" = OrderedDict()
+SAMPLES_KEPT = 2
+
+
+def condition_samples(job: Dict[str, Any], clips: Sequence) -> list:
+    """``corrupt(clip, job["noise"], job["seed"])`` of every clip of ``job``'s test split,
+    kept for the next cells of the same condition (:data:`SAMPLES_KEPT` conditions)."""
+    key = (job["dataset"], stable_hash(job["dataset_options"]), job["limit"], job["noise"], job["seed"])
+    if key in _SAMPLES:
+        _SAMPLES.move_to_end(key)
+        return _SAMPLES[key]
+    samples = [corrupt(clip, job["noise"], job["seed"]) for clip in clips]
+    _SAMPLES[key] = samples
+    while len(_SAMPLES) > SAMPLES_KEPT:
+        _SAMPLES.popitem(last=False)
+    return samples
+
+
 def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
     """Score one cell and cache its record (as JSON: :meth:`Record.to_dict`)."""
     cache = Cache(job["cache"])
@@ -243,7 +265,8 @@ def cell_job(job: Dict[str, Any]) -> Dict[str, Any]:
     model = cache.get_object("fits", job["fit_key"])
     fit_meta = cache.get_json("fits", job["fit_key"]) or {}
     ds = _dataset(job["dataset"], job["dataset_options"])
-    out = run_cell(model, ds.clips("test", limit=job["limit"]), job["noise"], job["seed"])
+    clips = ds.clips("test", limit=job["limit"])
+    out = run_cell(model, clips, job["noise"], job["seed"], samples=condition_samples(job, clips))
     scenario, severity = condition_of(job["noise"])
     record = Record(
         protocol=job["protocol"], method=job["method"], label=job["label"], params=job["params"],
@@ -391,6 +414,9 @@ def run(config: Config, cache_root: str, executor: str = "process", workers: Opt
     cache = Cache(cache_root)
     todo_fits = [f for f in fits if not cache.has_object("fits", f["key"])]
     todo_cells = [c for c in cells if cache.get_json("cells", c["key"]) is None]
+    # Condition by condition, so that a worker's next cells reuse its noisy samples (condition_samples).
+    todo_cells.sort(key=lambda c: (c["dataset"], stable_hash(c["dataset_options"]), str(c["limit"]), c["noise"],
+                                   c["seed"]))
     with make_executor(executor, workers=workers, scheduler=scheduler) as ex:
         ex.map_progress(fit_job, todo_fits, desc="fit", progress=progress)
         ex.map_progress(cell_job, todo_cells, desc="score", progress=progress)
