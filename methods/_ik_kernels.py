@@ -21,6 +21,7 @@ import numba
 import numpy as np
 
 from mocapbench.compiled import JIT, joint_part, split
+from mocapbench.metrics._kernels import kabsch_into
 
 
 @numba.njit(**JIT)
@@ -591,86 +592,6 @@ def _rotation_between_into(a0, a1, a2, b0, b1, b2, out):
 
 
 @numba.njit(**JIT)
-def _kabsch_into(h, a, v, u, vs, out):
-    """The rotation ``U diag(1, 1, d) V^T`` of ``h``'s singular value decomposition, ``d`` the
-    sign of ``det(U V^T)``: ``_rotations.kabsch`` of one 3x3 cross-covariance, by one-sided
-    Jacobi (columns orthogonalised by plane rotations until none is left to make, each
-    rotation accumulated in V), the third left vector the cross product of the first two
-    (unique all the same where h has rank 2); where h has rank 1 the
-    rotation is one of the many that fit, as LAPACK's is; h = 0 gives the identity. The same
-    rotation as LAPACK's SVD to rounding wherever the data determine it. a, v, u, vs (3, 3):
-    scratch."""
-    a[:] = h
-    v[:] = 0.0
-    v[0, 0], v[1, 1], v[2, 2] = 1.0, 1.0, 1.0
-    for _ in range(60):
-        turned = False
-        for pair in range(3):
-            p, q = (0, 1) if pair == 0 else ((0, 2) if pair == 1 else (1, 2))
-            alpha = a[0, p] * a[0, p] + a[1, p] * a[1, p] + a[2, p] * a[2, p]
-            beta = a[0, q] * a[0, q] + a[1, q] * a[1, q] + a[2, q] * a[2, q]
-            gamma = a[0, p] * a[0, q] + a[1, p] * a[1, q] + a[2, p] * a[2, q]
-            if abs(gamma) <= 1e-15 * np.sqrt(alpha * beta):  # orthogonal to rounding
-                continue
-            turned = True
-            zeta = (beta - alpha) / (2.0 * gamma)
-            t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
-            c = 1.0 / np.sqrt(1.0 + t * t)
-            s = c * t
-            for i in range(3):
-                ap, aq = a[i, p], a[i, q]
-                a[i, p], a[i, q] = c * ap - s * aq, s * ap + c * aq
-                vp, vq = v[i, p], v[i, q]
-                v[i, p], v[i, q] = c * vp - s * vq, s * vp + c * vq
-        if not turned:
-            break
-    s0 = np.sqrt(a[0, 0] * a[0, 0] + a[1, 0] * a[1, 0] + a[2, 0] * a[2, 0])
-    s1 = np.sqrt(a[0, 1] * a[0, 1] + a[1, 1] * a[1, 1] + a[2, 1] * a[2, 1])
-    s2 = np.sqrt(a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2] + a[2, 2] * a[2, 2])
-    # The columns by singular value, largest first.
-    o0, o1, o2 = 0, 1, 2
-    sg0, sg1, sg2 = s0, s1, s2
-    if sg1 > sg0:
-        o0, o1, sg0, sg1 = o1, o0, sg1, sg0
-    if sg2 > sg1:
-        o1, o2, sg1, sg2 = o2, o1, sg2, sg1
-    if sg1 > sg0:
-        o0, o1, sg0, sg1 = o1, o0, sg1, sg0
-    if sg0 == 0.0:
-        out[:] = 0.0
-        out[0, 0], out[1, 1], out[2, 2] = 1.0, 1.0, 1.0
-        return
-    tiny = 1e-14 * sg0
-    for i in range(3):
-        u[i, 0] = a[i, o0] / sg0
-        u[i, 1] = a[i, o1] / sg1 if sg1 > tiny else 0.0
-        vs[i, 0], vs[i, 1], vs[i, 2] = v[i, o0], v[i, o1], v[i, o2]
-    if sg1 <= tiny:  # rank one: any unit vector perpendicular to the first
-        k = 0
-        if abs(u[1, 0]) < abs(u[0, 0]):
-            k = 1
-        if abs(u[2, 0]) < abs(u[k, 0]):
-            k = 2
-        e0, e1, e2 = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
-        p0, p1, p2 = u[1, 0] * e2 - u[2, 0] * e1, u[2, 0] * e0 - u[0, 0] * e2, u[0, 0] * e1 - u[1, 0] * e0
-        norm = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-        u[0, 1], u[1, 1], u[2, 1] = p0 / norm, p1 / norm, p2 / norm
-    # The third left vector as the cross product of the first two (det U = 1): the direction
-    # of the smallest column is noise where h has rank 2, and d u3 v3^T is the same for
-    # either sign of u3, so d is the sign of det V alone.
-    u[0, 2] = u[1, 0] * u[2, 1] - u[2, 0] * u[1, 1]
-    u[1, 2] = u[2, 0] * u[0, 1] - u[0, 0] * u[2, 1]
-    u[2, 2] = u[0, 0] * u[1, 1] - u[1, 0] * u[0, 1]
-    det_v = (vs[0, 0] * (vs[1, 1] * vs[2, 2] - vs[1, 2] * vs[2, 1])
-             - vs[0, 1] * (vs[1, 0] * vs[2, 2] - vs[1, 2] * vs[2, 0])
-             + vs[0, 2] * (vs[1, 0] * vs[2, 1] - vs[1, 1] * vs[2, 0]))
-    d = 1.0 if det_v >= 0 else -1.0
-    for r in range(3):
-        for c in range(3):
-            out[r, c] = u[r, 0] * vs[c, 0] + u[r, 1] * vs[c, 1] + d * u[r, 2] * vs[c, 2]
-
-
-@numba.njit(**JIT)
 def _swing(local, identity, targets, weights, parents, offsets, kid_ptr, kid_idx, from_fk, out):
     """Per frame, joints in file order (parents first): each joint with kids (``kid_idx[
     kid_ptr[j]:kid_ptr[j + 1]]``) turned by the rotation that takes its bones as ``local``
@@ -718,7 +639,7 @@ def _swing(local, identity, targets, weights, parents, offsets, kid_ptr, kid_idx
                             for c in range(3):
                                 h[r, c] += wk * want[r] * cur[c]
                 if hi - lo > 1:
-                    _kabsch_into(h, sa, sv, su, svs, turn)
+                    kabsch_into(h, sa, sv, su, svs, turn)
                 for r in range(3):
                     for c in range(3):
                         out[t, j, r, c] = turn[r, 0] * lj[0, c] + turn[r, 1] * lj[1, c] + turn[r, 2] * lj[2, c]

@@ -11,9 +11,15 @@ import math
 
 import numpy as np
 
+from mocapbench.compiled import MIN_ROUNDING_WORK, load
+
 from .core import check_pair, lengths, register_metric
 
 MM = 1000.0  # metres -> millimetres
+# PA-MPJPE's alignment as a compiled loop over frames (numba), taken from MIN_ROUNDING_WORK
+# joint-frames whatever the process loaded before: its rotation agrees with LAPACK's SVD to
+# rounding, not to the bit, so the choice depends on the input's size alone.
+KERNELS = "mocapbench.metrics._kernels"
 
 
 def _non_root(x: np.ndarray, root: int) -> np.ndarray:
@@ -75,10 +81,15 @@ def pa_mpjpe(y_true, y_pred, root: int = 0) -> float:
     """MPJPE after per-frame Procrustes alignment (scale, rotation without reflection, translation).
 
     Over the same non-root, root-relative joints as :func:`mpjpe`; the alignment is fitted
-    to those joints of each frame by least squares.
+    to those joints of each frame by least squares. From
+    :data:`~mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames a compiled loop over frames
+    aligns them (:func:`mocapbench.metrics._kernels.pa_error_sum`, the same value to rounding).
     """
     a, b = check_pair(y_true, y_pred)
     x, y = _non_root(a, root), _non_root(b, root)
+    kernels = load(KERNELS) if x.shape[0] * x.shape[1] >= MIN_ROUNDING_WORK else None
+    if kernels is not None:
+        return float(MM * kernels.pa_error_sum(x, y) / (x.shape[0] * x.shape[1]))
     aligned = procrustes_align(x, y)
     return float(MM * lengths(aligned - x).mean())
 

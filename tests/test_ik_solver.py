@@ -365,12 +365,12 @@ def test_the_compiled_kabsch_is_lapacks_where_the_data_determine_it():
     h = np.einsum("...n,...ni,...nj->...ij", w, dst, src)
     assert (np.linalg.det(h) < 0).sum() > 100 and np.all(np.linalg.svd(h[300:])[1][:, 2] < 1e-12)
     for k in range(400):
-        kernels._kabsch_into(h[k], *scratch, out)
+        kernels.kabsch_into(h[k], *scratch, out)
         np.testing.assert_allclose(out, ref[k], rtol=0, atol=1e-12)
     truth = exp_so3(np.array([0.3, -1.2, 2.0]))
-    kernels._kabsch_into(truth @ np.diag([3.0, 2.0, 1.0]), *scratch, out)
+    kernels.kabsch_into(truth @ np.diag([3.0, 2.0, 1.0]), *scratch, out)
     np.testing.assert_allclose(out, truth, rtol=0, atol=1e-14)
-    kernels._kabsch_into(np.zeros((3, 3)), *scratch, out)
+    kernels.kabsch_into(np.zeros((3, 3)), *scratch, out)
     np.testing.assert_array_equal(out, np.eye(3))
 
 

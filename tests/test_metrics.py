@@ -270,6 +270,23 @@ def test_a_root_inside_the_joint_order_matches_the_loop_reference():
     assert mpjpe(a, b, 6) == pytest.approx(ref_mpjpe(a, b, 6), rel=1e-10)
 
 
+def test_compiled_pa_mpjpe_is_the_numpy_alignment(monkeypatch):
+    """The compiled loop (a Jacobi SVD per frame) against numpy's batched LAPACK SVD: random
+    frames, mirrored ones (the reflection refused), one whose points all coincide (scale 0)
+    and one with the prediction scaled and turned (error zero)."""
+    pytest.importorskip("numba")
+    a, b = random_pair(3, t=120, j=9)
+    b[10] = a[10] * np.array([-1.0, 1.0, 1.0])  # a mirror image
+    b[11] = 0.25  # every point in one place
+    b[12] = 2.0 * a[12] @ Rotation.from_euler("xyz", [0.3, -1.1, 2.0]).as_matrix()
+    compiled = pa_mpjpe(a, b, 0)
+    monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
+    assert compiled == pytest.approx(pa_mpjpe(a, b, 0), rel=1e-12)
+    monkeypatch.delenv("MOCAPBENCH_NUMBA")
+    a, b = np.delete(a, 11, axis=0), np.delete(b, 11, axis=0)  # scipy's reference needs a spread
+    assert pa_mpjpe(a, b, 0) == pytest.approx(ref_pa_mpjpe(a, b, 0), rel=1e-10)
+
+
 def test_lengths_are_numpys_norm_to_the_bit():
     rng = np.random.default_rng(5)
     for scale in (1e-150, 1e-6, 1.0, 1e6, 1e150):
