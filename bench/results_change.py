@@ -3,8 +3,8 @@
 For each row label: the cells the two runs share, how many metric values are the same to the
 bit, the largest relative change among values of magnitude at least ``--floor`` (a value near
 zero, such as a lag of a thousandth of a frame, moves relatively a lot on rounding alone), the
-largest absolute change of any value, and whether the tuner chose the same settings in every
-cell. Run on the ``results.jsonl`` of a run before a change and one after it::
+largest absolute change of any value (and the metric of each), and whether the tuner chose
+the same settings in every cell ("-" where a file does not say: a summary keeps no tuning). Run on the ``results.jsonl`` of a run before a change and one after it::
 
     python bench/results_change.py before/results.jsonl after/results.jsonl
 """
@@ -30,7 +30,8 @@ def main() -> None:
     parser.add_argument("--floor", type=float, default=1e-3, help="smallest magnitude a relative change is taken of")
     opts = parser.parse_args()
     before = {_key(r): r for r in load_results(opts.before).records}
-    rows = defaultdict(lambda: {"cells": 0, "values": 0, "equal": 0, "rel": 0.0, "abs": 0.0, "tuned": True})
+    rows = defaultdict(lambda: {"cells": 0, "values": 0, "equal": 0, "rel": 0.0, "rel_of": "", "abs": 0.0,
+                                "abs_of": "", "tuned": True, "known": True})
     missing = 0
     for r in load_results(opts.after).records:
         old = before.get(_key(r))
@@ -39,7 +40,10 @@ def main() -> None:
             continue
         row = rows[r.label]
         row["cells"] += 1
-        row["tuned"] &= old.tuned == r.tuned
+        if old.tuned is None or r.tuned is None:
+            row["known"] = False
+        else:
+            row["tuned"] &= old.tuned == r.tuned
         for name, value in r.metrics.items():
             was = old.metrics.get(name)
             if was is None:
@@ -49,15 +53,17 @@ def main() -> None:
                 row["equal"] += 1
                 continue
             change = abs(value - was)
-            row["abs"] = max(row["abs"], change)
-            if abs(was) >= opts.floor:
-                row["rel"] = max(row["rel"], change / abs(was))
+            if change > row["abs"]:
+                row["abs"], row["abs_of"] = change, name
+            if abs(was) >= opts.floor and change / abs(was) > row["rel"]:
+                row["rel"], row["rel_of"] = change / abs(was), name
     print(f"{sum(r['cells'] for r in rows.values())} cells in both runs ({missing} of the second only); "
           f"relative changes of values of magnitude {opts.floor:g} or more")
-    print(f"{'row':26s} {'cells':>6s} {'equal bits':>11s} {'largest rel.':>13s} {'largest abs.':>13s}  tuned alike")
+    print(f"{'row':26s} {'cells':>6s} {'equal bits':>11s} {'largest rel.':>26s} {'largest abs.':>26s}  tuned alike")
     for label, row in sorted(rows.items(), key=lambda kv: -kv[1]["rel"]):
-        print(f"{label:26s} {row['cells']:6d} {row['equal'] / max(row['values'], 1):10.1%} {row['rel']:13.2e} "
-              f"{row['abs']:13.2e}  {'yes' if row['tuned'] else 'NO'}")
+        tuned = "yes" if row["tuned"] and row["known"] else ("NO" if not row["tuned"] else "-")
+        print(f"{label:26s} {row['cells']:6d} {row['equal'] / max(row['values'], 1):10.1%} "
+              f"{row['rel']:13.2e} {row['rel_of']:>12s} {row['abs']:13.2e} {row['abs_of']:>12s}  {tuned}")
 
 
 if __name__ == "__main__":
