@@ -394,3 +394,6 @@ def test_cells_of_a_condition_share_its_samples_and_score_as_alone(monkeypatch):
         leaderboard.condition_samples(dict(job, seed=seed), clips)
     assert len(leaderboard._SAMPLES) == leaderboard.SAMPLES_KEPT
     assert leaderboard.condition_samples(job, clips) is not kept
+    monkeypatch.setattr(leaderboard, "SAMPLES_MAX_VALUES", sum(s.noisy.size for s in kept) - 1)
+    big = dict(job, seed=9)  # a split above the cap is drawn for each cell, not kept
+    assert leaderboard.condition_samples(big, clips) is not leaderboard.condition_samples(big, clips)

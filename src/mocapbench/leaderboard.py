@@ -240,16 +240,22 @@ def fit_job(job: Dict[str, Any]) -> Dict[str, Any]:
 #: the rows of one condition share its noise instead of each drawing it again.
 _SAMPLES: "OrderedDict[tuple, list]" = OrderedDict()
 SAMPLES_KEPT = 2
+#: Coordinates of a test split above which its samples are not kept (a second copy of a large
+#: split per condition would cost more memory than its noise costs time): 256 MiB of them.
+SAMPLES_MAX_VALUES = 1 << 25
 
 
 def condition_samples(job: Dict[str, Any], clips: Sequence) -> list:
     """``corrupt(clip, job["noise"], job["seed"])`` of every clip of ``job``'s test split,
-    kept for the next cells of the same condition (:data:`SAMPLES_KEPT` conditions)."""
+    kept for the next cells of the same condition (:data:`SAMPLES_KEPT` conditions, a split
+    of up to :data:`SAMPLES_MAX_VALUES` coordinates)."""
     key = (job["dataset"], stable_hash(job["dataset_options"]), job["limit"], job["noise"], job["seed"])
     if key in _SAMPLES:
         _SAMPLES.move_to_end(key)
         return _SAMPLES[key]
     samples = [corrupt(clip, job["noise"], job["seed"]) for clip in clips]
+    if sum(s.noisy.size for s in samples) > SAMPLES_MAX_VALUES:
+        return samples
     _SAMPLES[key] = samples
     while len(_SAMPLES) > SAMPLES_KEPT:
         _SAMPLES.popitem(last=False)
