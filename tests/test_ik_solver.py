@@ -394,6 +394,24 @@ def test_the_compiled_rotation_between_is_the_numpy_one():
     assert np.allclose(ref[150:200] @ a[150:200, :, None], -a[150:200, :, None])
 
 
+def _fit_case(skeleton, seed, t, *, spread, noise, low, turn):
+    """A fit to check on ``skeleton``: (topology, targets near random poses of ``spread`` radians,
+    weights from ``low`` to 1, a start ``turn`` radians off at random)."""
+    topo = solver.Topology.of(skeleton)
+    rng = np.random.default_rng(seed)
+    n = skeleton.n_joints
+    local = exp_so3(rng.normal(size=(t, n, 3)) * spread)
+    target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, noise, (t, n, 3))
+    weights = rng.uniform(low, 1.0, (t, n))
+    return topo, target, weights, exp_so3(rng.normal(size=(t, n, 3)) * turn)
+
+
+def _compiled_at_any_size(monkeypatch):
+    """The IK kernels taken however small the test's fit (the solver's and the writer's swing)."""
+    monkeypatch.setattr(solver, "MIN_ROUNDING_WORK", 0)
+    monkeypatch.setattr("mocapbench.retarget.MIN_ROUNDING_WORK", 0)
+
+
 @pytest.mark.parametrize("name", ["synthetic21", "tree15", "chain12", "random60"])
 def test_the_compiled_swing_starts_are_the_numpy_ones(name, monkeypatch):
     """analytic_init and the writer's swing_towards, compiled and in numpy, on well-determined
@@ -407,15 +425,8 @@ def test_the_compiled_swing_starts_are_the_numpy_ones(name, monkeypatch):
     if name == "tree15":
         offsets[5] = 0.0  # a bone of zero length: it points nowhere
         skeleton = Skeleton(skeleton.names, skeleton.parents, offsets, root=0)
-    topo = solver.Topology.of(skeleton)
-    rng = np.random.default_rng(12)
-    t, n = 40, skeleton.n_joints
-    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.5)
-    target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, 0.01, (t, n, 3))
-    weights = rng.uniform(0.5, 1.0, (t, n))
-    start = exp_so3(rng.normal(size=(t, n, 3)) * 0.3)
-    monkeypatch.setattr(solver, "MIN_ROUNDING_WORK", 0)
-    monkeypatch.setattr("mocapbench.retarget.MIN_ROUNDING_WORK", 0)
+    topo, target, weights, start = _fit_case(skeleton, 12, 40, spread=0.5, noise=0.01, low=0.5, turn=0.3)
+    _compiled_at_any_size(monkeypatch)
     got = solver.analytic_init(target, weights, topo), swing_towards(start, target, skeleton)
     monkeypatch.setenv("MOCAPBENCH_NUMBA", "0")
     ref = solver.analytic_init(target, weights, topo), swing_towards(start, target, skeleton)
@@ -441,15 +452,8 @@ def test_the_compiled_fit_and_swing_give_the_same_bits_on_any_number_of_threads(
 
     _kernels_or_skip()
     skeleton = SKELETONS["synthetic21"]
-    topo = solver.Topology.of(skeleton)
-    rng = np.random.default_rng(21)
-    t, n = 50, skeleton.n_joints
-    local = exp_so3(rng.normal(size=(t, n, 3)) * 0.4)
-    target = solver.forward_kinematics(local, topo)[1] + rng.normal(0, 0.02, (t, n, 3))
-    weights = rng.uniform(0.0, 1.0, (t, n))
-    start = exp_so3(rng.normal(size=(t, n, 3)) * 0.2)
-    monkeypatch.setattr(solver, "MIN_ROUNDING_WORK", 0)
-    monkeypatch.setattr("mocapbench.retarget.MIN_ROUNDING_WORK", 0)
+    topo, target, weights, start = _fit_case(skeleton, 21, 50, spread=0.4, noise=0.02, low=0.0, turn=0.2)
+    _compiled_at_any_size(monkeypatch)
     monkeypatch.setattr(compiled, "MIN_PART", 7)
     results = []
     for threads in ("1", "2", "3"):
