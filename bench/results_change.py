@@ -4,7 +4,8 @@ For each row label: the cells the two runs share, how many metric values are the
 bit, the largest relative change among values of magnitude at least ``--floor`` (a value near
 zero, such as a lag of a thousandth of a frame, moves relatively a lot on rounding alone), the
 largest absolute change of any value (and the metric of each), and whether the tuner chose
-the same settings in every cell ("-" where a file does not say: a summary keeps no tuning). Run on the ``results.jsonl`` of a run before a change and one after it::
+the same settings in every cell ("-" where a file does not say: a summary keeps no tuning).
+Run on the ``results.jsonl`` of a run before a change and one after it::
 
     python bench/results_change.py before/results.jsonl after/results.jsonl
 """

@@ -279,8 +279,9 @@ def analytic_init(targets: np.ndarray, weights: np.ndarray, topo: Topology) -> n
     swing, not one of the many fits of a rank-one Kabsch). (T, J, 3, 3).
 
     A loop over joints, vectorised over frames; from
-    :data:`mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames the compiled kernel (:func:`mocapbench.methods._ik_kernels.swing_compiled`,
-    frame by frame, the same rotations to rounding) instead, without the temporaries."""
+    :data:`mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames the compiled kernel
+    (:func:`mocapbench.methods._ik_kernels.swing_compiled`, frame by frame, the same rotations
+    to rounding) instead, without the temporaries."""
     t, n = targets.shape[:2]
     kernels = load(KERNELS) if t * n >= MIN_ROUNDING_WORK else None
     if kernels is not None:

@@ -86,8 +86,8 @@ PRIOR_STD = (10.0, 10.0, 100.0)
 
 RTOL = 1e-14  # chunk boundaries match when their states agree to this (relative)
 # The recursions as compiled loops (numba), taken from MIN_ROUNDING_WORK joint-frames whatever
-# the process loaded before: they agree with the numpy code to rounding, not to the bit, so the choice
-# depends on the input's size alone and a result does not depend on what ran earlier.
+# the process loaded before: they agree with the numpy code to rounding, not to the bit, so the
+# choice depends on the input's size alone and a result does not depend on what ran earlier.
 KERNELS = "mocapbench.methods._kalman_kernels"
 
 
@@ -598,8 +598,8 @@ def _covariance_recursion(mod: _Model, P0: np.ndarray, use: np.ndarray, R_t: Opt
     :data:`COV_RTOL` (entry by entry, relative to the entry's variances), where the first
     run's values stand. A chunk that never agrees is thus simply run again in full: the
     sequential loop. Where the compiled kernels load
-    (:data:`~mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames and more) the sequential loop itself runs, compiled
-    (:func:`mocapbench.methods._kalman_kernels.covariance_recursion_compiled`).
+    (:data:`~mocapbench.compiled.MIN_ROUNDING_WORK` joint-frames and more) the sequential loop
+    itself runs, compiled (:func:`mocapbench.methods._kalman_kernels.covariance_recursion_compiled`).
     """
     T, J = use.shape
     n = mod.n

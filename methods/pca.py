@@ -66,8 +66,8 @@ JITTER = 1e-12
 # Entries (rows x k x k) of the normal matrices :func:`robust_project` builds at once.
 PROJECT_BLOCK = 1 << 18
 # The normal equations' compiled solve (numba), taken from MIN_ROUNDING_WORK entries whatever
-# the process loaded before: it agrees with numpy's LU to rounding, not to the bit, so the choice depends on
-# the input's size alone and a result does not depend on what ran earlier.
+# the process loaded before: it agrees with numpy's LU to rounding, not to the bit, so the
+# choice depends on the input's size alone and a result does not depend on what ran earlier.
 KERNELS = "mocapbench.methods._pca_kernels"
 
 
